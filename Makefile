@@ -1,0 +1,28 @@
+# Quick start: `make sim` runs the main job on its embedded default; `make test` runs the tests.
+# Either target creates the virtual environment (.venv) it needs by itself.
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV ?= .venv
+BIN := $(VENV)/bin
+
+.PHONY: sim test lint bench clean
+
+$(BIN)/.installed: pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $@
+
+sim: $(BIN)/.installed
+	$(BIN)/swarmcap bench
+
+lint: $(BIN)/.installed
+	$(BIN)/ruff check .
+
+test: lint
+	$(BIN)/python -m pytest
+
+bench: $(BIN)/.installed
+	$(BIN)/swarmcap bench
+
+clean:
+	rm -rf $(VENV) build *.egg-info

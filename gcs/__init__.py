@@ -1,0 +1,1 @@
+"""swarmcap gcs package."""

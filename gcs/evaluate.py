@@ -1,0 +1,305 @@
+"""`swarmcap eval`: methods, baselines and ablations over many simulated episodes.
+
+Episodes run in chunks on a dask.distributed cluster: a local one over this machine's
+cores by default, or an existing one (`--scheduler tcp://HOST:PORT`). Episode e of a run
+with seed s has the scenario seed SeedSequence([s, e]) whatever the method, the chunking
+or the number of workers, so results are reproducible and methods are compared on the
+same encounters.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mission.methods import MAIN, VARIANTS, variant_params
+from mission.params import TARGET_STRATEGIES, ParamError, load_params
+from mission.sim import SimOptions, run_episode
+
+CHUNK = 25  # episodes per task: large enough to amortise scheduling, small for the bar
+
+
+class EvalError(Exception):
+    """A bad argument or an unusable cluster: reported in one line."""
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    return int(np.random.SeedSequence([int(seed), int(episode)]).generate_state(1)[0])
+
+
+def run_chunk(method: str, n: int, seeds: list[int], overrides: dict[str, Any],
+              options: SimOptions) -> list[dict[str, Any]]:
+    """Episodes of one method at one N; plain dicts so they travel cheaply."""
+    params = variant_params(method, overrides)
+    out = []
+    for s in seeds:
+        r = run_episode(params, n, s, options)
+        out.append({
+            "seed": s, "success": r.success, "capture_time": r.capture_time,
+            "path_mean": float(r.path_lengths.mean()), "path_total": r.path_length,
+            "min_sep": r.min_separation, "collisions": r.collisions,
+            "first_pipeline": r.first_pipeline_time, "gap_error": r.gap_error,
+            "fail": r.fail_reason, "iterations": r.game_iterations,
+        })
+    return out
+
+
+def _mean_ci(x: np.ndarray) -> tuple[float, float, float]:
+    x = x[np.isfinite(x)]
+    if len(x) == 0:
+        return math.nan, math.nan, math.nan
+    m = float(x.mean())
+    h = 1.96 * float(x.std(ddof=1)) / math.sqrt(len(x)) if len(x) > 1 else 0.0
+    return m, m - h, m + h
+
+
+def _wilson(k: int, n: int) -> tuple[float, float]:
+    if n == 0:
+        return math.nan, math.nan
+    z = 1.96
+    p = k / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, mid - h), min(1.0, mid + h)
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The figures of one method at one N, with 95 % intervals."""
+    n = len(rows)
+    ok = np.array([r["success"] for r in rows], bool)
+    k = int(ok.sum())
+    ct = np.array([r["capture_time"] for r in rows], float)[ok]
+    pm = np.array([r["path_mean"] for r in rows], float)[ok]
+    pt = np.array([r["path_total"] for r in rows], float)[ok]
+    sep = np.array([r["min_sep"] for r in rows], float)
+    fails: dict[str, int] = {}
+    for r in rows:
+        if r["fail"]:
+            fails[r["fail"]] = fails.get(r["fail"], 0) + 1
+    ct_m, ct_lo, ct_hi = _mean_ci(ct)
+    pm_m, pm_lo, pm_hi = _mean_ci(pm)
+    pt_m, pt_lo, pt_hi = _mean_ci(pt)
+    fp_m, _, _ = _mean_ci(np.array([r["first_pipeline"] for r in rows], float))
+    lo, hi = _wilson(k, n)
+    return {
+        "episodes": n, "successes": k, "success_rate": k / n if n else math.nan,
+        "success_rate_ci95": [lo, hi],
+        "capture_time_mean_s": ct_m, "capture_time_ci95_s": [ct_lo, ct_hi],
+        "capture_time_median_s": float(np.median(ct)) if k else math.nan,
+        "path_length_mean_m": pm_m, "path_length_ci95_m": [pm_lo, pm_hi],
+        "path_length_total_mean_m": pt_m, "path_length_total_ci95_m": [pt_lo, pt_hi],
+        "collisions": int(sum(r["collisions"] for r in rows)),
+        "min_separation_m": float(sep.min()) if n else math.nan,
+        "min_separation_mean_m": float(sep.mean()) if n else math.nan,
+        "first_pipeline_mean_s": fp_m,
+        "final_gap_error_mean": float(np.mean([r["gap_error"] for r in rows])),
+        "game_iterations_mean": float(np.mean([r["iterations"] for r in rows])),
+        "failures": fails,
+        "capture_times_s": ct.tolist(),
+    }
+
+
+@dataclass
+class Plan:
+    methods: list[str]
+    pursuers: list[int]
+    episodes: int
+    seed: int
+    overrides: dict[str, Any]
+    options: SimOptions
+
+
+def _tasks(plan: Plan):
+    for n in plan.pursuers:
+        for m in plan.methods:
+            for start in range(0, plan.episodes, CHUNK):
+                eps = range(start, min(plan.episodes, start + CHUNK))
+                yield (m, n), [episode_seed(plan.seed, e) for e in eps]
+
+
+def _warm_up(plan: Plan) -> None:
+    """Compile (or load from numba's cache) once here, before workers load the cache."""
+    for m in {variant_params(x, plan.overrides).game.solver: x for x in plan.methods}.values():
+        run_chunk(m, 2, [0], plan.overrides, SimOptions(timeout=0.3))
+
+
+def run(plan: Plan, scheduler: str | None = None, workers: int | None = None,
+        progress: bool = True) -> dict[tuple[str, int], list[dict[str, Any]]]:
+    """Every episode of the plan; results keyed by (method, N), in episode order."""
+    from tqdm import tqdm
+
+    tasks = list(_tasks(plan))
+    total = sum(len(s) for _, s in tasks)
+    results: dict[tuple[str, int], list[tuple[int, list]]] = {}
+    bar = tqdm(total=total, unit="ep", desc="episodes", disable=not progress, file=sys.stderr)
+    _warm_up(plan)
+    workers = workers or os.cpu_count() or 1
+    if scheduler is None and workers == 1:
+        for q, (key, seeds) in enumerate(tasks):
+            results.setdefault(key, []).append(
+                (q, run_chunk(key[0], key[1], seeds, plan.overrides, plan.options)))
+            bar.update(len(seeds))
+    else:
+        from dask.distributed import Client, LocalCluster, as_completed
+
+        cluster = None
+        try:
+            if scheduler is None:
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                       processes=True, dashboard_address=None)
+                client = Client(cluster)
+            else:
+                try:
+                    client = Client(scheduler, timeout="5s")
+                except (OSError, TimeoutError) as e:
+                    raise EvalError(f"cannot reach scheduler {scheduler}: {e}") from None
+            with client:
+                futs = {}
+                for q, (key, seeds) in enumerate(tasks):
+                    f = client.submit(run_chunk, key[0], key[1], seeds, plan.overrides,
+                                      plan.options, pure=False)
+                    futs[f] = (q, key, len(seeds))
+                for f in as_completed(futs):
+                    q, key, k = futs[f]
+                    results.setdefault(key, []).append((q, f.result()))
+                    bar.update(k)
+        finally:
+            if cluster is not None:
+                cluster.close()
+    bar.close()
+    return {k: [r for _, chunk in sorted(v, key=lambda t: t[0]) for r in chunk]
+            for k, v in results.items()}
+
+
+def _fmt(x: float, ci: list[float] | None = None, digits: int = 2) -> str:
+    if not math.isfinite(x):
+        return "-"
+    s = f"{x:.{digits}f}"
+    if ci is not None and all(math.isfinite(c) for c in ci):
+        s += f" [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]"
+    return s
+
+
+def table(stats: dict[str, dict[str, Any]], title: str) -> str:
+    """The paper's Table 2 layout: indicators as rows, methods as columns."""
+    rows = [
+        ("capture success rate", lambda s: _fmt(s["success_rate"], s["success_rate_ci95"], 3)),
+        ("capture time (s)", lambda s: _fmt(s["capture_time_mean_s"], s["capture_time_ci95_s"])),
+        ("path length per UAV (m)",
+         lambda s: _fmt(s["path_length_mean_m"], s["path_length_ci95_m"])),
+        ("total path length (m)",
+         lambda s: _fmt(s["path_length_total_mean_m"], s["path_length_total_ci95_m"], 1)),
+        ("collisions", lambda s: str(s["collisions"])),
+        ("min separation (m)", lambda s: _fmt(s["min_separation_m"])),
+        ("first pipeline entry (s)", lambda s: _fmt(s["first_pipeline_mean_s"])),
+        ("failures", lambda s: ", ".join(f"{k} {v}" for k, v in s["failures"].items()) or "-"),
+    ]
+    names = list(stats)
+    cells = [[label] + [f(stats[m]) for m in names] for label, f in rows]
+    head = ["indicator"] + names
+    w = [max(len(r[c]) for r in [head] + cells) for c in range(len(head))]
+    line = lambda r: "  ".join(x.ljust(w[c]) for c, x in enumerate(r)).rstrip()  # noqa: E731
+    return "\n".join([title, line(head), line(["-" * x for x in w])] + [line(r) for r in cells])
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--episodes", type=int, default=1000, help="episodes per method and N")
+    p.add_argument("--pursuers", type=int, nargs="+", default=[4],
+                   help="capture-UAV counts (several give the scaling table)")
+    p.add_argument("--method", nargs="+", default=["swarmcap"],
+                   help=f"methods, or 'all' (known: {', '.join(VARIANTS)})")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--json", action="store_true", help="print JSON instead of tables")
+    p.add_argument("--plots", metavar="DIR", help="write PNG figures into DIR")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="an existing dask cluster (default: a local one)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local workers (default: one per core; 1 runs in this process)")
+    p.add_argument("--config", metavar="TOML", help="mission parameter overrides")
+    p.add_argument("--gap-tolerance", type=float, default=None,
+                   help="success rule's gap tolerance (default 0.2; 0.1 is the strict rule)")
+    p.add_argument("--target", choices=TARGET_STRATEGIES, default=None,
+                   help="target strategy (default: game)")
+    p.add_argument("--timeout", type=float, default=None, help="episode timeout, s")
+    p.add_argument("--noise", type=float, default=0.0, help="position noise std, m")
+    p.add_argument("--gust", type=float, default=0.0, help="wind gust std, m/s")
+    p.add_argument("--sweep-episodes", type=int, default=100,
+                   help="episodes per point of the success-vs-N plot")
+
+
+def _plan(args: argparse.Namespace) -> Plan:
+    methods = list(VARIANTS) if args.method == ["all"] else [
+        m for arg in args.method for m in arg.split(",") if m]
+    for m in methods:
+        if m not in VARIANTS:
+            raise EvalError(f"unknown method {m!r} (known: all, {', '.join(VARIANTS)})")
+    if args.episodes <= 0:
+        raise EvalError(f"--episodes {args.episodes}: must be > 0")
+    for n in args.pursuers:
+        if not 1 <= n <= 256:
+            raise EvalError(f"--pursuers {n}: must be in 1..256")
+    if args.workers is not None and args.workers < 1:
+        raise EvalError(f"--workers {args.workers}: must be >= 1")
+    overrides: dict[str, Any] = {}
+    if args.config:
+        overrides = load_params(args.config).to_dict()
+        overrides.pop("method")
+    if args.gap_tolerance is not None:
+        overrides.setdefault("capture", {})["gap_tolerance"] = args.gap_tolerance
+    if args.target is not None:
+        overrides.setdefault("target", {})["strategy"] = args.target
+    for m in methods:
+        variant_params(m, overrides)  # validates, naming the field
+    opts = SimOptions(timeout=args.timeout, noise_std=args.noise, gust_std=args.gust)
+    return Plan(methods, list(args.pursuers), args.episodes, args.seed, overrides, opts)
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        plan = _plan(args)
+        results = run(plan, args.scheduler, args.workers, progress=not args.json)
+    except (EvalError, ParamError, ValueError) as e:
+        print(f"swarmcap eval: {e}", file=sys.stderr)
+        return 2
+    stats = {key: summarise(rows) for key, rows in results.items()}
+    tol = variant_params(plan.methods[0], plan.overrides).capture
+    rule = (f"success: every UAV within r_l +- r_x, every gap within +-{tol.gap_tolerance:.0%} "
+            f"of even, held {tol.dwell:g} s; timeout {tol.timeout:g} s")
+    if args.json:
+        first = plan.pursuers[0]
+        out = {
+            "seed": plan.seed, "episodes": plan.episodes, "rule": rule,
+            "pursuers": plan.pursuers,
+            "methods": {m: _public(stats[(m, first)]) for m in plan.methods},
+            "results": [{"method": m, "n": n, **_public(stats[(m, n)])}
+                        for n in plan.pursuers for m in plan.methods],
+        }
+        print(json.dumps(out, indent=2, allow_nan=True))
+    else:
+        for n in plan.pursuers:
+            print(table({m: stats[(m, n)] for m in plan.methods},
+                        f"\nN = {n} capture UAVs, {plan.episodes} episodes, seed {plan.seed}; "
+                        f"{rule}"))
+    if args.plots:
+        from gcs.plots import write_eval_plots
+
+        paths = write_eval_plots(args.plots, plan, stats, sweep_episodes=args.sweep_episodes,
+                                 scheduler=args.scheduler, workers=args.workers)
+        if not args.json:
+            print("\nplots: " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def _public(s: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in s.items() if k != "capture_times_s"}
+
+
+__all__ = ["MAIN", "Plan", "run", "summarise", "table", "add_arguments", "main"]

@@ -1,0 +1,82 @@
+"""Geofence: keep velocity commands inside the arena box with room to brake.
+
+A command component v towards a wall is limited so that the vehicle's stopping distance,
+v tau (its response lag) + v^2 / (2 a) (braking), fits in the room left to the held edge
+`margin` inside the box; a vehicle that would leave the box stops there instead.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def stopping_speed(room, a_max, tau):
+    """Largest speed whose stopping distance v tau + v^2 / (2 a_max) is within room."""
+    if room <= 0:
+        return 0.0
+    return a_max * (math.sqrt(tau * tau + 2 * room / a_max) - tau)
+
+
+@njit(cache=True)
+def fence_clamp(x, v, lo, hi, margin, a_max, tau):
+    """Clamp velocity command v (3,) in place for a vehicle at x; True if it changed."""
+    changed = False
+    for a in range(3):
+        room_hi = hi[a] - margin - x[a]
+        room_lo = x[a] - (lo[a] + margin)
+        if v[a] > 0:
+            lim = stopping_speed(room_hi, a_max, tau)
+            if v[a] > lim:
+                v[a] = lim
+                changed = True
+        elif v[a] < 0:
+            lim = stopping_speed(room_lo, a_max, tau)
+            if -v[a] > lim:
+                v[a] = -lim
+                changed = True
+        # Outside the held box: come back in gently.
+        if room_hi < 0 and v[a] > room_hi:
+            v[a] = max(room_hi, -1.0)
+            changed = True
+        elif room_lo < 0 and v[a] < -room_lo:
+            v[a] = min(-room_lo, 1.0)
+            changed = True
+    return changed
+
+
+@njit(cache=True)
+def target_box(kp):
+    """The box a target we fly keeps to: the arena shrunk so that a ring around it (r_l +
+    r_x wide, r_x tall) still fits inside the held geofence. Returns (lo, hi)."""
+    ih = kp.r_l + kp.r_x + kp.fence_margin
+    iv = kp.r_x + kp.fence_margin
+    lo = np.array([kp.lo_x + ih, kp.lo_y + ih, kp.lo_z + iv])
+    hi = np.array([kp.hi_x - ih, kp.hi_y - ih, kp.hi_z - iv])
+    for a in range(3):
+        if lo[a] > hi[a]:
+            lo[a] = hi[a] = 0.5 * (lo[a] + hi[a])
+    return lo, hi
+
+
+@njit(cache=True)
+def inside(x, lo, hi):
+    """True if x (3,) is inside the box."""
+    for a in range(3):
+        if x[a] < lo[a] or x[a] > hi[a]:
+            return False
+    return True
+
+
+def clamp_commands(positions, commands, lo, hi, margin: float, a_max: float,
+                   tau: float = 0.0) -> np.ndarray:
+    """(N, 3) fenced copies of `commands` for vehicles at `positions`."""
+    pos = np.asarray(positions, float)
+    out = np.array(commands, float)
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    for i in range(len(pos)):
+        fence_clamp(pos[i], out[i], lo, hi, float(margin), float(a_max), float(tau))
+    return out

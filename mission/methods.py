@@ -1,0 +1,61 @@
+"""The named methods, baselines and ablations the evaluation compares.
+
+Each is a `MissionParams` override on top of the method preset (`mission.params`), so
+every variant runs the one mission step; only its switches differ.
+
+Methods
+- `paper`: the paper's method with only the fixes SPEC.md marks [fix]: the game solved by
+  the paper's iterative forward/backward RK4 sweeps (GMRES step rule, warm-started), the
+  command v + a_p dt, greedy assignment (Algorithm 1), u4 as printed, the smooth step
+  and tube term corrected, the target-velocity feed-forward, the safety filter.
+- `swarmcap`: ours: the closed-form game, the pursuit command v + a_p * 0.5 s (it reaches
+  the saddle-point acceleration through the vehicle's lag), order-preserving (cyclic)
+  assignment, the gap-equalising spacing law, the safety filter.
+
+Baselines (the paper's "Flux Guidance" and "Least Squares" are not specified, so these
+are what a user would otherwise reach for; both use the same capture test and filter)
+- `pursuit-field`: pure pursuit (full speed at the target) into a potential-field ring
+  (radial spring to r_l, circulation, pairwise repulsion to the even-spacing chord).
+- `pn-field`: proportional navigation (full speed along the line of sight plus
+  N Vc Omega x los, N = 3) into the same potential-field ring.
+
+Ablations (each changes one switch of a method)
+- `paper-noff`: `paper` without the target-velocity feed-forward (its command as printed).
+- `swarmcap-greedy`: `swarmcap` with greedy instead of order-preserving assignment.
+- `paper-cyclic`: `paper` with order-preserving instead of greedy assignment.
+- `swarmcap-paper-u4`: `swarmcap` with the paper's spacing term instead of gap-equalising.
+- `paper-equalise`: `paper` with the gap-equalising spacing law.
+- `swarmcap-current`: `swarmcap` with the ring centred on the current target, not the
+  game's prediction.
+- `swarmcap-nofilter`, `paper-nofilter`: without the separation safety filter.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from mission.params import MissionParams, from_dict, merge_dicts
+
+VARIANTS: dict[str, dict[str, Any]] = {
+    "paper": {"method": "paper"},
+    "swarmcap": {"method": "swarmcap"},
+    "pursuit-field": {"method": "swarmcap", "pursuit": "pure", "ring": "field"},
+    "pn-field": {"method": "swarmcap", "pursuit": "pn", "ring": "field"},
+    "paper-noff": {"method": "paper", "pipeline": {"feedforward": False}},
+    "swarmcap-greedy": {"method": "swarmcap", "assignment": "greedy"},
+    "paper-cyclic": {"method": "paper", "assignment": "cyclic"},
+    "swarmcap-paper-u4": {"method": "swarmcap", "pipeline": {"spacing": "paper"}},
+    "paper-equalise": {"method": "paper", "pipeline": {"spacing": "equalise"}},
+    "swarmcap-current": {"method": "swarmcap", "centre": "current"},
+    "swarmcap-nofilter": {"method": "swarmcap", "safety": {"separation_filter": False}},
+    "paper-nofilter": {"method": "paper", "safety": {"separation_filter": False}},
+}
+BASELINES = ("pursuit-field", "pn-field")
+MAIN = ("paper", "swarmcap")
+
+
+def variant_params(name: str, overrides: dict[str, Any] | None = None) -> MissionParams:
+    """The parameters of a named variant, with `overrides` (TOML-style keys) on top."""
+    if name not in VARIANTS:
+        raise ValueError(f"unknown method {name!r} (known: {', '.join(VARIANTS)})")
+    return from_dict(merge_dicts(VARIANTS[name], overrides or {}))

@@ -1,0 +1,303 @@
+"""One mission step: world state in, every capture UAV's velocity command out.
+
+`step_kernel` is the compiled step that the simulator (inside its own compiled loop), the
+ground station and the evaluation all call; `Mission` wraps it for Python callers with
+its persistent state (phases, assignment, ring rotation, dwell timer, solver warm start).
+
+Order of work in a tick: the game for every active pursuer -> the ring centre (the
+target predicted `lead` ahead by the game against its nearest pursuer, or the target
+itself) -> phases -> assignment when due -> commands per phase (pursuit: v + a_p *
+accel_time; approach: the assigned rotating point; pipeline: the four-term controller)
+-> geofence -> separation filter (the target counts as an obstacle) -> success test.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from mission.assign import cyclic_assign_kernel, greedy_assign_kernel
+from mission.capture import (
+    APPROACH,
+    CAPTURED,
+    LOST,
+    PIPELINE,
+    PURSUIT,
+    in_capture,
+    success_condition,
+    update_phases,
+)
+from mission.game import KRYLOV, iterative_batch, riccati_batch, shift_grid_kernel
+from mission.geofence import fence_clamp
+from mission.params import MissionParams
+from mission.pipeline import (
+    approach_kernel,
+    capture_points_kernel,
+    field_ring_kernel,
+    pipeline_kernel,
+    pursuit_kernel,
+    wrap_2pi,
+)
+from mission.safety import separation_filter
+
+SOLVER_RICCATI = 0
+ASSIGN_GREEDY = 0
+CENTRE_PREDICTED = 0
+RING_FIELD = 1
+
+# Float state slots.
+F_RING_ANGLE, F_DWELL, F_CAPTURED, F_CAPTURE_TIME, F_STARTED, F_K = range(6)
+N_FSTATE = 6
+# Per-tick counters returned in `info`.
+I_FILTERED, I_FENCED, I_ASSIGNED, I_GAME_FAIL = range(4)
+N_INFO = 4
+
+
+@njit(cache=True)
+def step_kernel(kp, t, pos, vel, active, tpos, tvel, target_known, phase, assigned, fstate,
+                ap_grid, ae_grid, cmd, centre, pred, a_p, conv, iters, sub, info):
+    """Advance the mission one tick; writes cmd (N, 3) and the step's outputs in place.
+
+    pos, vel (N, 3) world ENU of the capture UAVs; active (N,) bool; tpos, tvel (3,) the
+    target estimate. State: phase, assigned (N,) int64, fstate (N_FSTATE,), ap_grid and
+    ae_grid (N, steps + 1, 3) (iterative solver warm start). Outputs: centre (3,) the
+    ring centre, pred (N, 3) the game's predicted target point (world) per pursuer,
+    a_p (N, 3), conv (N,) bool, iters (N,) int64, sub (4, N, 3) the pipeline
+    sub-commands, info (N_INFO,) int64 counters. Returns True once captured.
+    """
+    n = pos.shape[0]
+    cmd[:] = 0.0
+    info[:] = 0
+    n_active = 0
+    for i in range(n):
+        if active[i]:
+            n_active += 1
+
+    # The game, for every pursuer (inactive rows are computed but unused).
+    d0 = np.empty((n, 3))
+    w0 = np.empty((n, 3))
+    for i in range(n):
+        for a in range(3):
+            d0[i, a] = tpos[a] - pos[i, a]
+            w0[i, a] = tvel[a] - vel[i, a]
+    a_e = np.empty((n, 3))
+    shift = np.empty((n, 3))
+    if kp.solver == SOLVER_RICCATI:
+        riccati_batch(d0, w0, kp.s1, kp.s2, kp.s3, kp.rp, kp.re, kp.horizon, kp.lead,
+                      a_p, a_e, pred, shift)
+        conv[:] = True
+        iters[:] = 0
+    else:
+        if fstate[F_STARTED] > 0:
+            shift_grid_kernel(ap_grid, kp.horizon, kp.dt)
+            shift_grid_kernel(ae_grid, kp.horizon, kp.dt)
+        iterative_batch(d0, w0, kp.s1, kp.s2, kp.s3, kp.rp, kp.re, kp.horizon, kp.lead,
+                        ap_grid, ae_grid, kp.tol, kp.max_iter, KRYLOV, a_p, a_e, pred, shift,
+                        conv, iters)
+    fstate[F_STARTED] = 1.0
+
+    # The ring centre: the target predicted over the lead by the nearest pursuer's game.
+    nearest = -1
+    best = math.inf
+    for i in range(n):
+        if active[i]:
+            dd = d0[i, 0] ** 2 + d0[i, 1] ** 2 + d0[i, 2] ** 2
+            if dd < best:
+                best = dd
+                nearest = i
+    for a in range(3):
+        centre[a] = tpos[a]
+        if kp.centre == CENTRE_PREDICTED and nearest >= 0 and conv[nearest]:
+            centre[a] += tvel[a] * kp.lead + shift[nearest, a]
+    for i in range(n):
+        if not conv[i] and active[i]:
+            info[I_GAME_FAIL] += 1
+        for a in range(3):
+            pred[i, a] += pos[i, a]
+
+    # Phases and assignment.
+    fstate[F_RING_ANGLE] = wrap_2pi(fstate[F_RING_ANGLE] + kp.v_e / kp.r_l * kp.dt)
+    k = int(fstate[F_K])
+    need = update_phases(kp, pos, active, phase, assigned, k, fstate[F_RING_ANGLE], centre,
+                         tpos, target_known)
+    if need or k != n_active:
+        k = n_active
+        fstate[F_K] = k
+        if k > 0:
+            idx = np.empty(k, np.int64)
+            q = 0
+            for i in range(n):
+                if active[i]:
+                    idx[q] = i
+                    q += 1
+            points = np.empty((k, 3))
+            capture_points_kernel(centre, kp.r_l, k, fstate[F_RING_ANGLE], points)
+            sel = np.empty((k, 3))
+            for q in range(k):
+                sel[q] = pos[idx[q]]
+            out = np.empty(k, np.int64)
+            if kp.assignment == ASSIGN_GREEDY:
+                greedy_assign_kernel(sel, points, out)
+            else:
+                cyclic_assign_kernel(sel, centre, points, out)
+            assigned[:] = -1
+            for q in range(k):
+                assigned[idx[q]] = out[q]
+            info[I_ASSIGNED] = 1
+        # Entering the pipeline is judged against the new points next tick.
+
+    # Commands per phase.
+    ring = np.zeros(n, np.bool_)
+    ctrl = np.zeros(n, np.bool_)
+    appr = np.zeros(n, np.bool_)
+    purs = np.zeros(n, np.bool_)
+    for i in range(n):
+        if not active[i]:
+            continue
+        if kp.ring == RING_FIELD and phase[i] == APPROACH:
+            phase[i] = PIPELINE  # the field ring has no approach to a point
+        p = phase[i]
+        ring[i] = in_capture(p)
+        ctrl[i] = p == PIPELINE or p == CAPTURED
+        appr[i] = p == APPROACH
+        purs[i] = p == PURSUIT
+    pursuit_kernel(kp, pos, vel, tpos, tvel, a_p, purs, cmd)
+    sub[:] = 0.0
+    if kp.ring == RING_FIELD:
+        field_ring_kernel(kp, pos, active, ctrl, centre, tvel, cmd)
+    else:
+        pipeline_kernel(kp, pos, active, ring, ctrl, centre, tvel, cmd, sub)
+        if k > 0:
+            approach_kernel(kp, pos, active, appr, assigned, k, fstate[F_RING_ANGLE],
+                            centre, tvel, cmd)
+
+    # Safety: geofence, then separation with the target as one more obstacle.
+    if kp.geofence:
+        lo = np.array([kp.lo_x, kp.lo_y, kp.lo_z])
+        hi = np.array([kp.hi_x, kp.hi_y, kp.hi_z])
+        for i in range(n):
+            if active[i] and fence_clamp(pos[i], cmd[i], lo, hi, kp.fence_margin, kp.a_max,
+                                           kp.tau):
+                info[I_FENCED] += 1
+    if kp.separation_filter and n_active > 0:
+        allp = np.empty((n + 1, 3))
+        allv = np.empty((n + 1, 3))
+        allc = np.empty((n + 1, 3))
+        alla = np.zeros(n + 1, np.bool_)
+        allp[:n] = pos
+        allv[:n] = vel
+        allc[:n] = cmd
+        alla[:n] = active
+        allp[n] = tpos
+        allv[n] = tvel
+        allc[n] = tvel
+        filtered = np.empty((n + 1, 3))
+        info[I_FILTERED] = separation_filter(allp, allv, allc, alla, 2 * kp.r_s, kp.a_max,
+                                             kp.v_max, kp.tau, filtered)
+        for i in range(n):
+            if active[i]:
+                for a in range(3):
+                    cmd[i, a] = filtered[i, a]
+
+    # Success: Eq. 1 and even gaps, held for the dwell.
+    if fstate[F_CAPTURED] == 0:
+        if success_condition(kp, pos, active, tpos, kp.gap_tolerance):
+            fstate[F_DWELL] += kp.dt
+            if fstate[F_DWELL] >= kp.dwell - 1e-9:
+                fstate[F_CAPTURED] = 1.0
+                fstate[F_CAPTURE_TIME] = t
+        else:
+            fstate[F_DWELL] = 0.0
+    if fstate[F_CAPTURED] > 0:
+        for i in range(n):
+            if active[i] and phase[i] == PIPELINE:
+                phase[i] = CAPTURED
+    return fstate[F_CAPTURED] > 0
+
+
+@dataclass
+class StepOutput:
+    """What one tick decided, for the vehicles, the view and the recorder."""
+
+    commands: np.ndarray  # (N, 3) world ENU velocity commands
+    phase: np.ndarray  # (N,) phase codes (mission.capture.PHASE_NAMES)
+    assigned: np.ndarray  # (N,) capture point index, -1 when none
+    centre: np.ndarray  # (3,) ring centre
+    predicted: np.ndarray  # (N, 3) the game's predicted target point per pursuer
+    converged: np.ndarray  # (N,) game convergence
+    iterations: np.ndarray  # (N,) game iterations
+    sub: np.ndarray  # (4, N, 3) pipeline sub-commands u1..u4
+    ring_angle: float
+    captured: bool
+    capture_time: float  # s, mission time of capture (nan before)
+    filtered: int  # pairs the separation filter corrected this tick
+    fenced: int  # vehicles the geofence held this tick
+    reassigned: bool
+
+
+class Mission:
+    """The mission for N capture UAVs: holds the state between ticks, runs the step."""
+
+    def __init__(self, params: MissionParams | None = None, n: int = 4):
+        if n < 1:
+            raise ValueError(f"n = {n}: need at least one capture UAV")
+        self.n = n
+        self.params = (params or MissionParams()).validate().sized_for(n)
+        self._kp = self.params.kernel()
+        self.reset()
+
+    def reset(self) -> None:
+        n, steps = self.n, self._kp.steps
+        self.phase = np.zeros(n, np.int64)
+        self.assigned = np.full(n, -1, np.int64)
+        self.fstate = np.zeros(N_FSTATE)
+        self.fstate[F_CAPTURE_TIME] = math.nan
+        self.ap_grid = np.zeros((n, steps + 1, 3))
+        self.ae_grid = np.zeros((n, steps + 1, 3))
+
+    def set_params(self, params: MissionParams) -> None:
+        """Apply new (validated) parameters from the next tick on."""
+        params = params.validate().sized_for(self.n)
+        if params.game.steps != self.params.game.steps:
+            self.ap_grid = np.zeros((self.n, params.game.steps + 1, 3))
+            self.ae_grid = np.zeros((self.n, params.game.steps + 1, 3))
+            self.fstate[F_STARTED] = 0.0
+        self.params = params
+        self._kp = params.kernel()
+
+    def step(self, t: float, pos, vel, tpos, tvel, active=None,
+             target_known: bool = True) -> StepOutput:
+        n = self.n
+        pos = np.ascontiguousarray(pos, float)
+        vel = np.ascontiguousarray(vel, float)
+        if pos.shape != (n, 3) or vel.shape != (n, 3):
+            raise ValueError(f"pos, vel: expected shape ({n}, 3), got {pos.shape}, {vel.shape}")
+        active = np.ones(n, np.bool_) if active is None else np.asarray(active, np.bool_)
+        tpos = np.ascontiguousarray(tpos, float).reshape(3)
+        tvel = np.ascontiguousarray(tvel, float).reshape(3)
+        cmd = np.zeros((n, 3))
+        centre = np.zeros(3)
+        pred = np.zeros((n, 3))
+        a_p = np.zeros((n, 3))
+        conv = np.zeros(n, np.bool_)
+        iters = np.zeros(n, np.int64)
+        sub = np.zeros((4, n, 3))
+        info = np.zeros(N_INFO, np.int64)
+        captured = step_kernel(self._kp, float(t), pos, vel, active, tpos, tvel,
+                               bool(target_known), self.phase, self.assigned, self.fstate,
+                               self.ap_grid, self.ae_grid, cmd, centre, pred, a_p, conv,
+                               iters, sub, info)
+        return StepOutput(
+            commands=cmd, phase=self.phase.copy(), assigned=self.assigned.copy(),
+            centre=centre, predicted=pred, converged=conv, iterations=iters, sub=sub,
+            ring_angle=float(self.fstate[F_RING_ANGLE]), captured=bool(captured),
+            capture_time=float(self.fstate[F_CAPTURE_TIME]), filtered=int(info[I_FILTERED]),
+            fenced=int(info[I_FENCED]), reassigned=bool(info[I_ASSIGNED]),
+        )
+
+    @property
+    def lost(self) -> np.ndarray:
+        return self.phase == LOST

@@ -1,0 +1,1 @@
+"""swarmcap sitl package."""

@@ -1,0 +1,28 @@
+"""Shared fixtures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+DATA = Path(__file__).parent / "data"
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def px4_csv() -> Path:
+    """The recorded PX4 SITL velocity response (copy of shared/data)."""
+    return DATA / "px4-sih-velocity-steps.csv"
+
+
+def ring_positions(n: int, r: float, centre=(0.0, 0.0, 2.0), phase: float = 0.0):
+    """n points evenly on a horizontal circle."""
+    a = phase + 2 * np.pi * np.arange(n) / n
+    c = np.asarray(centre, float)
+    return np.stack([c[0] + r * np.cos(a), c[1] + r * np.sin(a), np.full(n, c[2])], axis=1)
