@@ -36,7 +36,7 @@ def greedy_assign_kernel(pos, pts, out):
     assigned; a point picked several times goes to the farthest claimant, the others
     pick again next round. Every round assigns at least one point, so it ends after at
     most N rounds. Ties: the lowest point index is nearest, the lowest UAV index is
-    farthest. Rows are pre-sorted, so the total cost is O(N K log K).
+    farthest. Rows are pre-sorted once: O(N K log K + rounds (N + K)).
     """
     n = pos.shape[0]
     k = pts.shape[0]

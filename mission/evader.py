@@ -1,7 +1,8 @@
 """Target strategies: how a target we simulate or fly moves.
 
 All return a velocity command bounded by the target's own v_max and kept inside
-`geofence.target_box` (the arena less room for a ring around it), braking in time. Strategies, by name (and kernel code):
+`geofence.target_box` (the arena less room for a ring around it), braking in time.
+Strategies, by name (and kernel code):
 - `game` (0): its pairwise equilibrium strategy against the nearest capture UAV (SPEC.md
   section 1), command = v + a_e * accel_time, like the pursuers';
 - `flee` (1): full speed away from the capture UAVs, weighted by inverse square distance;

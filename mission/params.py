@@ -413,7 +413,8 @@ def _coerce(name: str, value: Any, current: Any) -> Any:
 def merge_dicts(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     out = dict(a)
     for k, v in b.items():
-        out[k] = merge_dicts(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        nested = isinstance(v, dict) and isinstance(out.get(k), dict)
+        out[k] = merge_dicts(out[k], v) if nested else v
     return out
 
 

@@ -1,42 +1,47 @@
-"""Separation safety filter: clip velocity commands so no pair comes closer than r_min.
+"""Separation safety filter: adjust velocity commands so no pair comes closer than r_min.
 
 Why: the paper's avoidance term acts inside 0.6 m, shorter than the braking distance at
 5 m/s, and the vehicles follow a velocity command only with lag. The filter sits after
-either mission method and before the vehicle link.
+either mission method and before the vehicle link, every control period dt.
 
-Rule, per pair (i, j), from measured positions and velocities only:
+Vehicle model (the filter's own): vdot = sat((u - v) / tau, a_max), a first-order
+velocity lag with bounded acceleration. Latency is not in it: pass the state at the time
+the command takes effect, e.g. from `predict_state` with the commands still in flight.
 
-    n  = (x_i - x_j) / d                       line of centres, d = |x_i - x_j|
-    s  = -n . (v_i - v_j)                      measured closing speed
-    c  = -n . (u_i - u_j)                      commanded closing speed
-    x  = d - (r_min + margin) - s tau          clearance left once the lag has played out
-    c <= c_max(x) = sqrt((a_b dt)^2 + 2 a_b x) - a_b dt      (x >= 0)
-                  = x / max(tau, dt)                          (x < 0: must separate)
+Rule, per pair (i, j), with y = d - (r_min + margin), n = (x_i - x_j) / d, closing speed
+s = -n . (v_i - v_j), opening acceleration A = n . (a_i - a_j) under the commands:
 
-Why this keeps d >= r_min + margin: for a first-order velocity lag with time constant
-tau_v (vdot = (u - v)/tau_v) and a pure delay L, take tau = tau_v + L. Then x, up to
-the commands still in flight during L (estimated by s L), changes exactly as
-xdot = -c: the lag makes up for its own overshoot s tau_v. The bound is the largest
-closing command held for one period dt from which braking at a_b still ends with x >= 0,
-so x stays >= 0 from tick to tick, and d - r_min - margin = x + s tau >= 0 while closing.
-The braking it asks for tends to a_b, which the vehicles must be able to give along n
-on top of their other manoeuvres: a_b = BRAKE_SHARE * a_max per active vehicle in the
-pair (an inactive one is assumed to keep its measured velocity and brakes nothing).
+    S(y) = sqrt((a_b dt)^2 + 2 a_b y) - a_b dt  (y >= 0),  y / dt  (y < 0)
+    h = S(y) - s                     closing speed below the braking curve: h >= 0 safe
+    s' = s - beta tau A,  beta = 1 - exp(-dt / tau)       the lag over one period
+    h' >= (1 - beta) h  if h >= 0,  h' >= 0  if h < 0     =>   A >= A_req(d, s)
 
-Resolution: the constraints are half-spaces in the commands. Violated ones are projected
-out in a few Gauss-Seidel passes, the correction split equally between two active
-vehicles (all of it to the active one against an inactive obstacle). Each vehicle's step
-is the exact projection onto its half-space within the ball |u| <= v_max, so speed
-saturation never undoes a correction; what one vehicle cannot give, the other takes.
-Only pairs whose c_max is below the sum of their speed caps can ever bind; the others
-cost one distance test. With no pair at risk the commands pass unchanged (apart from
-saturating to v_max). Coincident vehicles (d < 1e-9 m) are pushed apart along +x for
-the lower index, -x for the higher.
+S(y) is the fastest closing from which holding one period and then braking at a_b stops
+within y; below y = 0 it asks for separation. a_b = BRAKE_SHARE * a_max per active
+vehicle in the pair (an inactive one is assumed to keep its velocity and brakes nothing),
+so a pair riding the curve needs half of each vehicle's acceleration, and the rest is
+left for other neighbours and for model error.
 
-Assumptions, i.e. where the guarantee ends: the lag model above with tau not
-underestimated; the braking share available along n; obstacles holding their velocity;
-the pass budget enough to satisfy every constraint at once (crowds past the ring's
-capacity may leave residual violations, reported by `constraint_violations`).
+Guarantee (for the model): if every pair starts with h >= 0 and every tick meets its
+constraint, h stays >= 0, so S(y) >= s at every tick, hence s dt <= y, and the distance
+never falls below r_min + margin - a_max dt^2 (5 mm at 6 m/s^2, 33 Hz). The prediction
+of s' is exact while the lag is unsaturated and within 4 % of the increment when
+saturated; margin (default 5 cm) takes that, the in-period curvature and noise.
+
+Resolution: the constraints are met in a few Gauss-Seidel passes over the pairs that can
+bind. A violated pair asks each active vehicle for half the missing acceleration (all of
+it from the active one against an inactive obstacle; what one cannot give, the other
+takes). A vehicle gives it by setting its along-n velocity error to alpha tau and
+shrinking its sideways error just enough to stay unsaturated (braking first) and inside
+|u| <= v_max: speed saturation is part of each step and never undoes a correction. Pairs
+beyond a screen radius, or whose requirement no command can miss, cost one vectorised
+distance test. When no pair is at risk the commands pass unchanged (after saturation to
+v_max). Coincident vehicles (d < 1e-9 m) are pushed apart along +x for the lower index.
+
+Where the guarantee ends: model error (tau, a_max, gain) beyond what margin and the
+braking share absorb; obstacles that accelerate; crowds that no commands can separate
+(more than one pass budget, or more vehicles than the ring holds): such pairs are left
+violated and counted by `constraint_violations`.
 """
 
 import numpy as np
@@ -45,6 +50,8 @@ from numba import njit
 __all__ = [
     "BRAKE_SHARE",
     "MAX_PASSES",
+    "MIN_PASSES",
+    "PASS_WORK",
     "DT",
     "MARGIN",
     "braking_speed",
@@ -56,11 +63,14 @@ __all__ = [
 ]
 
 BRAKE_SHARE = 0.5  # fraction of a_max one active vehicle commits to braking in one pair
-MAX_PASSES = 12  # Gauss-Seidel passes over the binding-capable pairs
+MAX_PASSES = 40  # Gauss-Seidel passes over the pairs that can bind, at most ...
+PASS_WORK = 60000  # ... and no more than this many pair visits, but ...
+MIN_PASSES = 8  # ... at least this many passes
 DT = 0.03  # control period (s), SPEC
 MARGIN = 0.05  # metres kept beyond r_min: discretisation, measurement noise
 _COINCIDENT = 1e-9  # metres
-_TOL = 1e-9  # m/s of closing command tolerated before correcting
+_TOL = 1e-9  # m/s^2 of opening acceleration missed before a pair is corrected
+_SLACK = 1e-3  # m/s^2 a correction overshoots by, so that the passes settle
 
 
 @njit(cache=True)
@@ -185,7 +195,9 @@ def separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt=D
     v_max: speed limit; active commands are saturated to it. tau: velocity-lag time
     constant (s), > 0. dt: control period (s). margin: metres kept beyond r_min.
     out (N,3): filtered commands (may alias cmd). With latency, pass the state at the
-    time this command takes effect (`predict_state`).
+    time this command takes effect (`predict_state`). Inputs must be finite. From
+    Python pass every argument (numba dispatches omitted defaults slowly), or use
+    `filter_commands`.
     """
     n = pos.shape[0]
     tau = max(tau, 1e-3)
@@ -204,12 +216,13 @@ def separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt=D
         else:
             for a in range(3):
                 u[i, a] = vel[i, a]
-    # Pair screen in two vectorisable stages. (1) Distance and closing speed s of every
-    # pair; a pair closing at s >= 0 cannot bind beyond
-    #   R(s) = keep + (2 s + K) dt + (s + K)^2 / (2 a_b),
-    #   K = c tau + a_b dt s / (beta (s + c tau)),
-    # c the most acceleration its commands give: there S(y - s dt) >= s + K makes the
-    # required opening acceleration less than -c. (2) The exact requirement for the rest.
+    # Pair screen. (1) Vectorised over all pairs: distance d and closing speed s; with
+    # c = a_max (number of active vehicles), the most closing acceleration any commands
+    # give, a pair cannot bind if, with s+ = max(s, 0),
+    #   d >= keep + (2 s+ + K) dt + (s+ + K)^2 / (2 a_b),
+    #   K = c tau + a_b dt s+ / (beta (s+ + c tau))
+    # (then S(y - s dt) >= s + K, and by the concavity of S the requirement is below -c).
+    # (2) Exact requirement for the rest; keep those above -c.
     px = np.ascontiguousarray(pos[:, 0])
     py = np.ascontiguousarray(pos[:, 1])
     pz = np.ascontiguousarray(pos[:, 2])
@@ -223,16 +236,13 @@ def separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt=D
     beta = 1.0 - np.exp(-dt / tau)
     t_b = dt / beta
     h1 = 0.5 / a_lo
-    rd = np.empty(n)
-    rs = np.empty(n)
     rf = np.empty(n, dtype=np.int64)
-    m_max = n * (n - 1) // 2  # only the used part of these is ever touched
-    ci = np.empty(m_max, dtype=np.int32)
+    m_max = n * (n - 1) // 2  # only the used part of this is ever touched
     cj = np.empty(m_max, dtype=np.int32)
-    cd = np.empty(m_max)
-    cs = np.empty(m_max)
+    row = np.empty(n + 1, dtype=np.int64)  # survivors of row i: cj[row[i]:row[i + 1]]
     m1 = 0
     for i in range(n):
+        row[i] = m1
         xi, yi, zi = px[i], py[i], pz[i]
         ui, wi, ti = vx[i], vy[i], vz[i]
         ai = na[i]
@@ -251,61 +261,55 @@ def separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt=D
             a_b = a_lo * c
             k = ct + a_b * t_b * sp / (sp + ct + 1e-12)
             r = keep + (2.0 * sp + k) * dt + (sp + k) * (sp + k) * h1 * (1.5 - 0.5 * c)
-            rd[j] = d
-            rs[j] = s
             rf[j] = 1 if (c > 0.0) & ((d < r) | near) else 0
         for j in range(i + 1, n):  # branch-free compaction
-            ci[m1] = i
             cj[m1] = j
-            cd[m1] = rd[j]
-            cs[m1] = rs[j]
             m1 += rf[j]
+    row[n] = m1
     slope = 1.0 / dt
-    rq = np.empty(m1)
-    for q in range(m1):
-        c = na[ci[q]] + na[cj[q]]
-        a_b = a_lo * c
-        v0 = a_b * dt
-        v02 = v0 * v0
-        ta = 2.0 * a_b
-        s = cs[q]
-        y = cd[q] - keep
-        yp = y if y > 0.0 else 0.0
-        s_l = np.sqrt(v02 + ta * yp) - v0 + (y - yp) * slope
-        y1 = y - s * dt
-        y1p = y1 if y1 > 0.0 else 0.0
-        s_1 = np.sqrt(v02 + ta * y1p) - v0 + (y1 - y1p) * slope
-        gap = s_l - s
-        s_next = s_1 - (1.0 - beta) * (gap if gap > 0.0 else 0.0)
-        rq[q] = (s - s_next) / (beta * tau)
     pi = np.empty(m1, dtype=np.int32)
     pj = np.empty(m1, dtype=np.int32)
     geo = np.empty((m1, 4))  # nx, ny, nz, required opening acceleration
     m = 0
-    for q in range(m1):
-        i = ci[q]
-        j = cj[q]
-        if rq[q] <= -a_max * (na[i] + na[j]):  # no command can make this pair bind
-            continue
-        d = cd[q]
-        if d < _COINCIDENT:
-            nx, ny, nz = 1.0, 0.0, 0.0
-        else:
-            nx = (px[i] - px[j]) / d
-            ny = (py[i] - py[j]) / d
-            nz = (pz[i] - pz[j]) / d
-        pi[m] = i
-        pj[m] = j
-        geo[m, 0] = nx
-        geo[m, 1] = ny
-        geo[m, 2] = nz
-        geo[m, 3] = rq[q]
-        m += 1
+    for i in range(n):
+        for q in range(row[i], row[i + 1]):
+            j = cj[q]
+            dx = px[i] - px[j]
+            dy = py[i] - py[j]
+            dz = pz[i] - pz[j]
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+            if d < _COINCIDENT:
+                nx, ny, nz = 1.0, 0.0, 0.0
+            else:
+                nx, ny, nz = dx / d, dy / d, dz / d
+            s = -(nx * (vx[i] - vx[j]) + ny * (vy[i] - vy[j]) + nz * (vz[i] - vz[j]))
+            c = na[i] + na[j]
+            a_b = a_lo * c
+            v0 = a_b * dt
+            v02 = v0 * v0
+            ta = 2.0 * a_b
+            y = d - keep
+            s_l = np.sqrt(v02 + ta * y) - v0 if y >= 0.0 else y * slope
+            y1 = y - s * dt
+            s_1 = np.sqrt(v02 + ta * y1) - v0 if y1 >= 0.0 else y1 * slope
+            gap = s_l - s
+            s_next = s_1 - (1.0 - beta) * (gap if gap > 0.0 else 0.0)
+            areq = (s - s_next) / (beta * tau)
+            if areq <= -a_max * c:  # no command can make this pair bind
+                continue
+            pi[m] = i
+            pj[m] = j
+            geo[m, 0] = nx
+            geo[m, 1] = ny
+            geo[m, 2] = nz
+            geo[m, 3] = areq
+            m += 1
     hit = np.zeros(m, dtype=np.bool_)
     stamp = np.zeros(n, dtype=np.int64)  # step at which each vehicle's command last changed
     seen = np.full(m, -1, dtype=np.int64)  # step at which each pair was last found met
     step = 0
-    for _ in range(MAX_PASSES):
+    passes = min(MAX_PASSES, max(MIN_PASSES, PASS_WORK // max(m, 1)))
+    for _ in range(passes):
         fixes = 0
         for q in range(m):
             i = pi[q]
@@ -324,6 +328,7 @@ def separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt=D
             fixes += 1
             hit[q] = True
             step += 1
+            e += _SLACK
             if active[i] and active[j]:
                 got = _steer(u, acc, vel, i, nx, ny, nz, ai_n + 0.5 * e, tau, a_max, v_max) - ai_n
                 got += _steer(u, acc, vel, j, -nx, -ny, -nz, -aj_n + e - got, tau, a_max, v_max)

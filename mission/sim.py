@@ -24,8 +24,8 @@ import numpy as np
 from numba import njit
 
 from mission.capture import PIPELINE, gap_error
-from mission.geofence import target_box
 from mission.evader import evader_command, target_kernel, waypoint_array
+from mission.geofence import target_box
 from mission.params import MissionParams
 from mission.step import F_CAPTURE_TIME, N_FSTATE, N_INFO, step_kernel
 from mission.vehicle import (

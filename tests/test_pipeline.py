@@ -117,8 +117,9 @@ def test_degenerate_inputs_finite():
         assert (np.linalg.norm(cmd, axis=1) <= 5.0 + 1e-9).all()
 
 
-def _fly(pos, params, seconds, target_velocity=np.zeros(3)):
+def _fly(pos, params, seconds, target_velocity=(0.0, 0.0, 0.0)):
     """Ideal velocity tracking, x += v dt, around a target moving at target_velocity."""
+    target_velocity = np.asarray(target_velocity, float)
     centre = CENTRE.copy()
     dt = params.dt
     for _ in range(int(seconds / dt)):

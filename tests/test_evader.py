@@ -1,0 +1,63 @@
+"""Target strategies: bounded by the target's v_max, kept in its box, doing what they say."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mission.evader import evader_command, target_kernel, waypoint_array
+from mission.geofence import target_box
+from mission.params import MissionParams
+
+
+def _run(strategy, seconds=40.0, waypoints=(), pursuer_speed=0.0):
+    p = MissionParams().replace(target={"strategy": strategy, "waypoints": list(waypoints),
+                                        "heading": 0.7})
+    kp, tk = p.kernel(), target_kernel(p.target)
+    wp = waypoint_array(p.target)
+    tpos = np.array([0.0, 0.0, 3.0])
+    tvel = np.zeros(3)
+    pos = np.array([[-4.0, -1.0, 3.0], [3.0, -3.0, 3.0]])
+    vel = np.zeros((2, 3))
+    state = np.array([tk.heading, 0.0])
+    out = np.zeros(3)
+    lo, hi = target_box(kp)
+    track, speeds = [], []
+    np.random.seed(0)
+    for _ in range(int(seconds / p.dt)):
+        evader_command(kp, tk, tpos, tvel, pos, vel, np.ones(2, bool), wp, state, out)
+        speeds.append(np.linalg.norm(out))
+        # The target's velocity follows the command with a 0.3 s lag.
+        tvel = tvel + (out - tvel) * p.dt / 0.3
+        tpos = tpos + tvel * p.dt
+        if pursuer_speed:
+            d = tpos - pos
+            pos = pos + pursuer_speed * p.dt * d / np.linalg.norm(d, axis=1, keepdims=True)
+        track.append(tpos.copy())
+    return np.array(track), np.array(speeds), p, lo, hi
+
+
+@pytest.mark.parametrize("strategy", ["game", "flee", "straight", "random", "scripted",
+                                      "still"])
+def test_bounded_and_kept_in_its_box(strategy):
+    wps = [(-5, -5, 2.5), (5, 5, 3.5)] if strategy == "scripted" else ()
+    track, speeds, p, lo, hi = _run(strategy, waypoints=wps, pursuer_speed=1.0)
+    assert (speeds <= p.target.v_max + 1e-9).all()
+    assert (track >= lo - 0.3).all() and (track <= hi + 0.3).all()
+
+
+def test_game_and_flee_move_away_from_the_pursuers():
+    for s in ("game", "flee"):
+        track, _, _, _, _ = _run(s, seconds=1.0)
+        assert np.linalg.norm(track[-1] - [-4.0, -1.0, 3.0]) > np.linalg.norm(
+            [4.0, 1.0, 0.0])
+
+
+def test_straight_runner_turns_at_the_walls_and_scripted_visits_waypoints():
+    track, _, _, lo, hi = _run("straight", seconds=60.0)
+    # It turns where braking would no longer stop it in time: within 3 m of each wall.
+    assert track[:, 0].max() > hi[0] - 3.0 and track[:, 0].min() < lo[0] + 3.0
+    wps = [(-4, -4, 2.5), (4, 4, 3.5), (4, -4, 3.0)]
+    track, _, _, _, _ = _run("scripted", seconds=40.0, waypoints=wps)
+    for w in wps:
+        assert np.linalg.norm(track - w, axis=1).min() < 0.6

@@ -1,0 +1,65 @@
+"""`swarmcap eval`: the table, the JSON, the plots, the errors, and a Dask cluster."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from gcs.cli import main
+
+
+def _json(capsys, *argv):
+    assert main(["eval", *argv, "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_json_has_every_figure(capsys):
+    out = _json(capsys, "--episodes", "6", "--pursuers", "4", "--method", "swarmcap", "paper",
+                "--workers", "1", "--seed", "3")
+    for m in ("swarmcap", "paper"):
+        s = out["methods"][m]
+        for key in ("success_rate", "capture_time_mean_s", "path_length_mean_m", "collisions",
+                    "min_separation_m", "episodes", "success_rate_ci95"):
+            assert key in s
+        assert s["episodes"] == 6 and s["success_rate"] == 1.0 and s["collisions"] == 0
+        assert s["success_rate_ci95"][0] < 1.0  # 6 episodes leave room for doubt
+
+
+def test_table_is_printed_with_a_progress_bar(capsys):
+    assert main(["eval", "--episodes", "3", "--method", "swarmcap", "--workers", "1"]) == 0
+    out, err = capsys.readouterr()
+    assert "capture success rate" in out and "capture time (s)" in out
+    assert "+-20%" in out and "episodes" in err
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--method", "magic"], "unknown method 'magic'"),
+    (["--episodes", "0"], "--episodes 0: must be > 0"),
+    (["--scheduler", "tcp://127.0.0.1:9"], "cannot reach scheduler"),
+    (["--gap-tolerance", "2"], "capture.gap_tolerance"),
+])
+def test_bad_arguments_are_one_line_errors(capsys, argv, words):
+    assert main(["eval", "--episodes", "2", "--workers", "1", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert words in err and len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+def test_same_seed_same_results_on_a_dask_cluster(capsys):
+    from dask.distributed import LocalCluster
+
+    args = ["--episodes", "30", "--method", "swarmcap", "--seed", "5",
+            "--target", "random"]
+    alone = _json(capsys, *args, "--workers", "1")
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        spread = _json(capsys, *args, "--scheduler", cluster.scheduler_address)
+    assert alone["methods"] == spread["methods"]
+
+
+def test_plots_are_written(tmp_path, capsys):
+    assert main(["eval", "--episodes", "3", "--method", "swarmcap", "--workers", "1",
+                 "--plots", str(tmp_path), "--sweep-episodes", "2"]) == 0
+    for name in ("capture_time", "success_vs_n", "trajectories_3d", "distance_to_target"):
+        f = tmp_path / f"{name}.png"
+        assert f.exists() and f.stat().st_size > 10_000
