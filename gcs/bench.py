@@ -20,7 +20,7 @@ import numpy as np
 
 from mission.capture import PIPELINE, PURSUIT
 from mission.params import MissionParams
-from mission.step import Mission
+from mission.step import F_K, Mission
 from mission.step_reference import ReferenceStep
 
 NUMPY_BUDGET_S = 3.0  # per row: the numpy step is timed for at most this long
@@ -37,7 +37,7 @@ def bench_state(n: int, params: MissionParams, seed: int = 0):
     tvel = np.array([1.0, 0.5, 0.0])
     ring = np.arange(n) < (n + 1) // 2
     az = 2 * math.pi * rng.random(n)
-    r = np.where(ring, q.r_l + rng.uniform(-0.2, 0.2, n), q.r_c + q.hysteresis + 2 +
+    r = np.where(ring, q.r_l + rng.uniform(-0.2, 0.2, n), q.r_c + p.capture.hysteresis + 2 +
                  rng.uniform(0, 20, n))
     z = tpos[2] + np.where(ring, rng.uniform(-0.2, 0.2, n), rng.uniform(-3, 3, n))
     pos = np.stack([r * np.cos(az), r * np.sin(az), z], 1)
@@ -63,7 +63,7 @@ def bench_row(n: int, solver: str, ticks: int) -> dict:
     p, pos, vel, phase, tpos, tvel = bench_state(n, base)
     mission = Mission(p, n)
     mission.phase[:] = phase
-    mission.fstate[5] = n  # the assignment is settled: no event this tick
+    mission.fstate[F_K] = n  # the assignment is settled: no event this tick
     ref = ReferenceStep(p, n)
     for _ in range(3):  # JIT warm-up and warm start
         mission.step(0.0, pos, vel, tpos, tvel)

@@ -27,7 +27,7 @@ from mission.capture import PIPELINE, gap_error
 from mission.evader import evader_command, target_kernel, waypoint_array
 from mission.geofence import target_box
 from mission.params import MissionParams
-from mission.step import F_CAPTURE_TIME, N_FSTATE, N_INFO, step_kernel
+from mission.step import new_outputs, new_state, step_kernel
 from mission.vehicle import (
     N_STATE,
     P_A_MAX,
@@ -108,6 +108,20 @@ def scenario(seed: int, n: int, params: MissionParams, min_spacing: float = 1.0)
 
 
 @njit(cache=True)
+def _record(k, t, pos, tpos, centre, phase, rec_t, rec_pos, rec_target, rec_centre,
+            rec_phase):
+    """Store sample k if there is room; returns the new count."""
+    if k >= rec_t.shape[0]:
+        return k
+    rec_t[k] = t
+    rec_pos[k] = pos
+    rec_target[k] = tpos
+    rec_centre[k] = centre
+    rec_phase[k] = phase
+    return k + 1
+
+
+@njit(cache=True)
 def run_episode_kernel(kp, tk, vp, tvp, waypoints, pos0, tpos0, seed, t_max, noise_std,
                        gust_std, gust_tau, record_every, path, metrics, rec_t, rec_pos,
                        rec_target, rec_centre, rec_phase):
@@ -131,20 +145,8 @@ def run_episode_kernel(kp, tk, vp, tvp, waypoints, pos0, tpos0, seed, t_max, noi
         wind[:] = gust_std * np.random.standard_normal((n, 3))
         twind[:] = gust_std * np.random.standard_normal((1, 3))
     active = np.ones(n, np.bool_)
-    phase = np.zeros(n, np.int64)
-    assigned = np.full(n, -1, np.int64)
-    fstate = np.zeros(N_FSTATE)
-    fstate[F_CAPTURE_TIME] = math.nan
-    ap_grid = np.zeros((n, kp.steps + 1, 3))
-    ae_grid = np.zeros((n, kp.steps + 1, 3))
-    cmd = np.zeros((n, 3))
-    centre = np.zeros(3)
-    pred = np.zeros((n, 3))
-    a_p = np.zeros((n, 3))
-    conv = np.zeros(n, np.bool_)
-    iters = np.zeros(n, np.int64)
-    sub = np.zeros((4, n, 3))
-    info = np.zeros(N_INFO, np.int64)
+    phase, assigned, fstate, ap_grid, ae_grid = new_state(n, kp.steps)
+    cmd, centre, pred, a_p, conv, iters, sub, info = new_outputs(n)
     tcmd = np.zeros((1, 3))
     tst = np.array([tk.heading, 0.0])
     mpos = np.empty((n, 3))
@@ -212,13 +214,9 @@ def run_episode_kernel(kp, tk, vp, tvp, waypoints, pos0, tpos0, seed, t_max, noi
             iter_sum += iters[i]
             if phase[i] == PIPELINE and math.isnan(metrics[M_FIRST_PIPE]):
                 metrics[M_FIRST_PIPE] = t
-        if record_every > 0 and tick % record_every == 0 and n_rec < rec_t.shape[0]:
-            rec_t[n_rec] = t
-            rec_pos[n_rec] = pos
-            rec_target[n_rec] = tpos[0]
-            rec_centre[n_rec] = centre
-            rec_phase[n_rec] = phase
-            n_rec += 1
+        if record_every > 0 and tick % record_every == 0:
+            n_rec = _record(n_rec, t, pos, tpos[0], centre, phase, rec_t, rec_pos, rec_target,
+                            rec_centre, rec_phase)
         if captured:
             fail = FAIL_NONE
             metrics[M_SUCCESS] = 1.0
@@ -242,13 +240,9 @@ def run_episode_kernel(kp, tk, vp, tvp, waypoints, pos0, tpos0, seed, t_max, noi
     metrics[M_FAIL] = fail
     metrics[M_T_END] = t
     metrics[M_GAME_ITERS] = iter_sum / max(1.0, n * t / kp.dt)
-    if record_every > 0 and n_rec < rec_t.shape[0]:
-        rec_t[n_rec] = t
-        rec_pos[n_rec] = pos
-        rec_target[n_rec] = tpos[0]
-        rec_centre[n_rec] = centre
-        rec_phase[n_rec] = phase
-        n_rec += 1
+    if record_every > 0:
+        n_rec = _record(n_rec, t, pos, tpos[0], centre, phase, rec_t, rec_pos, rec_target,
+                        rec_centre, rec_phase)
     return n_rec
 
 

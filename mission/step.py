@@ -57,6 +57,23 @@ N_INFO = 4
 
 
 @njit(cache=True)
+def new_state(n, steps):
+    """Fresh mission state for n UAVs: (phase, assigned, fstate, ap_grid, ae_grid)."""
+    fstate = np.zeros(N_FSTATE)
+    fstate[F_CAPTURE_TIME] = math.nan
+    return (np.zeros(n, np.int64), np.full(n, -1, np.int64), fstate,
+            np.zeros((n, steps + 1, 3)), np.zeros((n, steps + 1, 3)))
+
+
+@njit(cache=True)
+def new_outputs(n):
+    """Buffers a tick writes: (cmd, centre, pred, a_p, conv, iters, sub, info)."""
+    return (np.zeros((n, 3)), np.zeros(3), np.zeros((n, 3)), np.zeros((n, 3)),
+            np.zeros(n, np.bool_), np.zeros(n, np.int64), np.zeros((4, n, 3)),
+            np.zeros(N_INFO, np.int64))
+
+
+@njit(cache=True)
 def step_kernel(kp, t, pos, vel, active, tpos, tvel, target_known, phase, assigned, fstate,
                 ap_grid, ae_grid, cmd, centre, pred, a_p, conv, iters, sub, info):
     """Advance the mission one tick; writes cmd (N, 3) and the step's outputs in place.
@@ -250,20 +267,14 @@ class Mission:
         self.reset()
 
     def reset(self) -> None:
-        n, steps = self.n, self._kp.steps
-        self.phase = np.zeros(n, np.int64)
-        self.assigned = np.full(n, -1, np.int64)
-        self.fstate = np.zeros(N_FSTATE)
-        self.fstate[F_CAPTURE_TIME] = math.nan
-        self.ap_grid = np.zeros((n, steps + 1, 3))
-        self.ae_grid = np.zeros((n, steps + 1, 3))
+        (self.phase, self.assigned, self.fstate, self.ap_grid,
+         self.ae_grid) = new_state(self.n, self._kp.steps)
 
     def set_params(self, params: MissionParams) -> None:
         """Apply new (validated) parameters from the next tick on."""
         params = params.validate().sized_for(self.n)
         if params.game.steps != self.params.game.steps:
-            self.ap_grid = np.zeros((self.n, params.game.steps + 1, 3))
-            self.ae_grid = np.zeros((self.n, params.game.steps + 1, 3))
+            _, _, _, self.ap_grid, self.ae_grid = new_state(self.n, params.game.steps)
             self.fstate[F_STARTED] = 0.0
         self.params = params
         self._kp = params.kernel()
@@ -278,14 +289,7 @@ class Mission:
         active = np.ones(n, np.bool_) if active is None else np.asarray(active, np.bool_)
         tpos = np.ascontiguousarray(tpos, float).reshape(3)
         tvel = np.ascontiguousarray(tvel, float).reshape(3)
-        cmd = np.zeros((n, 3))
-        centre = np.zeros(3)
-        pred = np.zeros((n, 3))
-        a_p = np.zeros((n, 3))
-        conv = np.zeros(n, np.bool_)
-        iters = np.zeros(n, np.int64)
-        sub = np.zeros((4, n, 3))
-        info = np.zeros(N_INFO, np.int64)
+        cmd, centre, pred, a_p, conv, iters, sub, info = new_outputs(n)
         captured = step_kernel(self._kp, float(t), pos, vel, active, tpos, tvel,
                                bool(target_known), self.phase, self.assigned, self.fstate,
                                self.ap_grid, self.ae_grid, cmd, centre, pred, a_p, conv,

@@ -96,7 +96,10 @@ def test_conjugate_time_is_first_nonpositive_det(s1, s2, s3, rp, re):
     if math.isinf(tc):
         assert below.size == 0
     else:
-        assert det(tc) == pytest.approx(0.0, abs=1e-9 * (1 + abs(g) * (s1 + abs(s2) + s3)) ** 2)
+        t = tc  # a root, to rounding relative to the size of the polynomial's terms there
+        scale = (1 + abs(g * s3 * t) + abs(g * s2) * t**2 + abs(g) * s1 * t**3 / 3
+                 + g * g * abs(s1 * s3 - s2 * s2) * t**4 / 12)
+        assert det(tc) == pytest.approx(0.0, abs=1e-9 * scale)
         assert np.all(det(np.linspace(0.0, tc, 2001)[:-1]) > 0.0)
         if below.size:
             assert tc <= below[0] + 1e-4

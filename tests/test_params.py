@@ -22,7 +22,8 @@ def test_method_presets_differ_where_spec_says():
     paper = MissionParams.for_method("paper")
     ours = MissionParams.for_method("swarmcap")
     assert paper.assignment == "greedy" and ours.assignment == "cyclic"
-    assert paper.pipeline.spacing == "paper" and ours.pipeline.spacing == "equalise"
+    assert paper.pipeline.spacing == "paper" and ours.pipeline.spacing == "slots"
+    assert paper.pipeline.ring_spacing == 0 and ours.pipeline.ring_spacing > 0
     assert paper.game.solver == "iterative" and ours.game.solver == "riccati"
     # Overrides apply on top of the preset.
     assert MissionParams.for_method("paper", pipeline={"v_e": 0.7}).pipeline.v_e == 0.7
@@ -96,3 +97,13 @@ def test_kernel_tuple_carries_every_value():
     kp = MissionParams.for_method("paper").kernel()
     assert kp.spacing == 0 and kp.assignment == 0 and kp.solver == 1
     assert kp.r_l == 1.5 and kp.steps == 67 and kp.hi_z == 5.5
+
+
+def test_ring_grows_with_the_swarm_only_when_asked():
+    ours = MissionParams()
+    assert ours.sized_for(4) == ours  # 4 x 0.9 m fits on the 1.5 m ring
+    big = ours.sized_for(32)
+    assert big.pipeline.r_l == pytest.approx(32 * 0.9 / (2 * 3.141592653589793))
+    assert big.pipeline.r_c - big.pipeline.r_l == pytest.approx(ours.pipeline.r_c - 1.5)
+    paper = MissionParams.for_method("paper")
+    assert paper.sized_for(32) == paper

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from gcs.bench import bench_state
 from mission.capture import LOST, PURSUIT
 from mission.params import MissionParams
-from mission.step import Mission
+from mission.step import F_K, Mission
 from mission.step_reference import ReferenceStep
 
 coord = st.floats(-9, 9, allow_nan=False)
@@ -66,7 +66,7 @@ def test_numpy_reference_gives_the_same_commands(n, solver, spacing):
     p, pos, vel, phase, tpos, tvel = bench_state(n, base, seed=n)
     mission = Mission(p, n)
     mission.phase[:] = phase
-    mission.fstate[5] = n
+    mission.fstate[F_K] = n
     ref = ReferenceStep(p, n)
     for k in range(3):
         out = mission.step(k * p.dt, pos, vel, tpos, tvel)
