@@ -1,10 +1,10 @@
-# Quick start: `make sim` runs the main job on its embedded default; `make test` runs the tests.
+# Quick start: `make run` runs the main job on its embedded default; `make test` runs the tests.
 # Either target creates the virtual environment (.venv) it needs by itself.
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: sim test lint bench clean
+.PHONY: run test lint bench clean
 
 $(BIN)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -12,7 +12,7 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $@
 
-sim: $(BIN)/.installed
+run: $(BIN)/.installed
 	$(BIN)/swarmcap bench
 
 lint: $(BIN)/.installed
@@ -23,6 +23,7 @@ test: lint
 
 bench: $(BIN)/.installed
 	$(BIN)/swarmcap bench
+	$(BIN)/python benchmarks/bench_sim.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

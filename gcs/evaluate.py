@@ -14,6 +14,7 @@ import json
 import math
 import os
 import sys
+import tomllib
 from dataclasses import dataclass
 from typing import Any
 
@@ -250,8 +251,10 @@ def _plan(args: argparse.Namespace) -> Plan:
         raise EvalError(f"--workers {args.workers}: must be >= 1")
     overrides: dict[str, Any] = {}
     if args.config:
-        overrides = load_params(args.config).to_dict()
-        overrides.pop("method")
+        load_params(args.config)  # refuses a bad file, naming the field
+        with open(args.config, "rb") as f:
+            overrides = tomllib.load(f)  # only what the file sets overrides the variants
+        overrides.pop("method", None)
     if args.gap_tolerance is not None:
         overrides.setdefault("capture", {})["gap_tolerance"] = args.gap_tolerance
     if args.target is not None:

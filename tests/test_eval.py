@@ -63,3 +63,18 @@ def test_plots_are_written(tmp_path, capsys):
     for name in ("capture_time", "success_vs_n", "trajectories_3d", "distance_to_target"):
         f = tmp_path / f"{name}.png"
         assert f.exists() and f.stat().st_size > 10_000
+
+
+def test_config_overrides_only_what_it_sets(tmp_path):
+    from gcs.cli import build_parser
+    from gcs.evaluate import _plan
+    from mission.methods import variant_params
+
+    f = tmp_path / "m.toml"
+    f.write_text("[game]\nsolver = 'riccati'\n[pipeline]\nv_e = 0.6\n")
+    args = build_parser().parse_args(["eval", "--method", "paper", "--config", str(f)])
+    p = variant_params("paper", _plan(args).overrides)
+    assert p.game.solver == "riccati" and p.pipeline.v_e == 0.6
+    assert p.pipeline.spacing == "paper" and p.assignment == "greedy"  # the variant's own
+    f.write_text("[pipeline]\nr_x = 5.0\n")
+    assert main(["eval", "--config", str(f), "--episodes", "1"]) == 2
