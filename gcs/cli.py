@@ -18,6 +18,18 @@ def _eval(args: argparse.Namespace) -> int:
     return main(args)
 
 
+def _sim(args: argparse.Namespace) -> int:
+    from gcs.run import main_sim
+
+    return main_sim(args)
+
+
+def _fly(args: argparse.Namespace) -> int:
+    from gcs.run import main_fly
+
+    return main_fly(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="swarmcap",
@@ -25,6 +37,14 @@ def build_parser() -> argparse.ArgumentParser:
         "closed circular pipeline).",
     )
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    from gcs.run import add_fly_arguments, add_sim_arguments
+
+    s = sub.add_parser("sim", help="fly the mission with simulated PX4 vehicles (MAVSDK)")
+    add_sim_arguments(s)
+    s.set_defaults(func=_sim)
+    f = sub.add_parser("fly", help="fly the mission with the vehicles of a configuration")
+    add_fly_arguments(f)
+    f.set_defaults(func=_fly)
 
     b = sub.add_parser("bench", help="time one full mission step, numba vs plain numpy")
     b.add_argument("--n", type=int, nargs="+", default=[4, 16, 64, 100, 256],

@@ -1,0 +1,197 @@
+"""The ground station's configuration: vehicles, safety settings and mission parameters.
+
+A TOML file, validated on load with messages that name the field, its value and the
+allowed range:
+
+    [[vehicle]]
+    name = "c1"
+    role = "capture"                # or "target"
+    url = "udpin://0.0.0.0:14540"   # MAVSDK connection URL
+    system_id = 1                   # MAVLink system id (matched on discovery)
+    origin = [0.0, 0.0, 0.0]        # world ENU of the vehicle's local NED origin (its EKF
+                                    # origin: for PX4 SITL / our simulated vehicles, the spawn)
+    target_mode = "fly"             # targets only: "fly" (we fly a strategy) or "observe"
+
+    [safety]
+    geofence_lo = [-10.0, -10.0, 0.5]   # world ENU box, m
+    geofence_hi = [10.0, 10.0, 5.5]
+    fence_margin = 1.0                  # m inside the box
+    min_separation = 0.3                # m, 2 r_s
+    takeoff_altitude = 3.0              # m above the world origin
+    low_battery = 0.25                  # fraction: refused below at pre-flight
+    link_timeout = 1.0                  # s of silence before a vehicle leaves the mission
+    watchdog_timeout = 0.25             # s without a tick before the watchdog holds all
+
+    [mission]                           # the tables of mission/params.py
+    method = "swarmcap"
+    [mission.pipeline]
+    v_e = 0.5
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mission.params import MissionParams, ParamError, merge_dicts
+from mission.params import from_dict as mission_from_dict
+
+ROLES = ("capture", "target")
+TARGET_MODES = ("fly", "observe")
+
+
+class ConfigError(ValueError):
+    """The configuration is refused; the message names the field."""
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    name: str
+    role: str
+    url: str
+    system_id: int
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    target_mode: str = "fly"
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    geofence_lo: tuple[float, float, float] = (-10.0, -10.0, 0.5)
+    geofence_hi: tuple[float, float, float] = (10.0, 10.0, 5.5)
+    fence_margin: float = 1.0
+    min_separation: float = 0.3
+    takeoff_altitude: float = 3.0
+    low_battery: float = 0.25
+    link_timeout: float = 1.0
+    watchdog_timeout: float = 0.25
+
+
+@dataclass(frozen=True)
+class GcsConfig:
+    vehicles: tuple[VehicleConfig, ...]
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    mission: MissionParams = field(default_factory=MissionParams)
+
+    @property
+    def captures(self) -> list[VehicleConfig]:
+        return [v for v in self.vehicles if v.role == "capture"]
+
+    @property
+    def target(self) -> VehicleConfig | None:
+        return next((v for v in self.vehicles if v.role == "target"), None)
+
+
+def _err(name: str, value: Any, allowed: str) -> ConfigError:
+    return ConfigError(f"{name} = {value!r}: {allowed}")
+
+
+def _vec(name: str, v: Any) -> tuple[float, float, float]:
+    if not (isinstance(v, list | tuple) and len(v) == 3 and all(
+            isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c)
+            for c in v)):
+        raise _err(name, v, "must be [x, y, z], finite numbers (m)")
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _number(name: str, v: Any, lo: float, hi: float) -> float:
+    if not isinstance(v, int | float) or isinstance(v, bool) or not lo <= v <= hi:
+        raise _err(name, v, f"must be a number in [{lo}, {hi}]")
+    return float(v)
+
+
+def _vehicle(i: int, d: Any) -> VehicleConfig:
+    p = f"vehicle[{i}]"
+    if not isinstance(d, dict):
+        raise _err(p, d, "must be a table")
+    known = {"name", "role", "url", "system_id", "origin", "target_mode"}
+    for k in d:
+        if k not in known:
+            raise ConfigError(f"{p}.{k}: unknown key (allowed: {', '.join(sorted(known))})")
+    for k in ("name", "role", "url", "system_id"):
+        if k not in d:
+            raise ConfigError(f"{p}.{k}: missing")
+    name, role, url, sid = d["name"], d["role"], d["url"], d["system_id"]
+    if not isinstance(name, str) or not name:
+        raise _err(f"{p}.name", name, "must be a non-empty string")
+    if role not in ROLES:
+        raise _err(f"{p}.role", role, f"must be one of {', '.join(ROLES)}")
+    if not isinstance(url, str) or "://" not in url:
+        raise _err(f"{p}.url", url, "must be a MAVSDK URL such as udpin://0.0.0.0:14540")
+    if not isinstance(sid, int) or isinstance(sid, bool) or not 1 <= sid <= 255:
+        raise _err(f"{p}.system_id", sid, "must be an integer in [1, 255]")
+    origin = _vec(f"{p}.origin", d.get("origin", [0.0, 0.0, 0.0]))
+    mode = d.get("target_mode", "fly")
+    if mode not in TARGET_MODES:
+        raise _err(f"{p}.target_mode", mode, f"must be one of {', '.join(TARGET_MODES)}")
+    return VehicleConfig(name, role, url, sid, origin, mode)
+
+
+def from_dict(data: dict[str, Any]) -> GcsConfig:
+    """A configuration from a parsed TOML table; ConfigError names what is wrong."""
+    for k in data:
+        if k not in ("vehicle", "safety", "mission"):
+            raise ConfigError(f"{k}: unknown key (allowed: vehicle, safety, mission)")
+    raw = data.get("vehicle", [])
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError("vehicle: at least one [[vehicle]] table is needed")
+    vehicles = tuple(_vehicle(i, d) for i, d in enumerate(raw))
+    for attr in ("name", "system_id"):
+        seen: dict[Any, int] = {}
+        for i, v in enumerate(vehicles):
+            key = getattr(v, attr)
+            if key in seen:
+                raise ConfigError(f"vehicle[{i}].{attr} = {key!r}: duplicate of "
+                                  f"vehicle[{seen[key]}]")
+            seen[key] = i
+    if not any(v.role == "capture" for v in vehicles):
+        raise ConfigError("vehicle: no vehicle has role = \"capture\"")
+    if sum(v.role == "target" for v in vehicles) != 1:
+        raise ConfigError("vehicle: exactly one vehicle must have role = \"target\"")
+    s = data.get("safety", {})
+    if not isinstance(s, dict):
+        raise _err("safety", s, "must be a table")
+    base = SafetyConfig()
+    vals: dict[str, Any] = {}
+    limits = {"fence_margin": (0.0, 10.0), "min_separation": (0.05, 5.0),
+              "takeoff_altitude": (0.5, 100.0), "low_battery": (0.0, 1.0),
+              "link_timeout": (0.1, 30.0), "watchdog_timeout": (0.05, 5.0)}
+    for k, v in s.items():
+        if k in ("geofence_lo", "geofence_hi"):
+            vals[k] = _vec(f"safety.{k}", v)
+        elif k in limits:
+            vals[k] = _number(f"safety.{k}", v, *limits[k])
+        else:
+            raise ConfigError(f"safety.{k}: unknown key (allowed: geofence_lo, geofence_hi, "
+                              f"{', '.join(limits)})")
+    safety = SafetyConfig(**{**base.__dict__, **vals})
+    m = data.get("mission", {})
+    if not isinstance(m, dict):
+        raise _err("mission", m, "must be a table")
+    # The safety table sets the mission's arena, fence margin and safety radius.
+    m = merge_dicts(m, {"arena": {"lo": list(safety.geofence_lo),
+                                  "hi": list(safety.geofence_hi)},
+                        "safety": {"fence_margin": safety.fence_margin},
+                        "pipeline": {"r_s": safety.min_separation / 2}})
+    try:
+        mission = mission_from_dict(m)
+    except ParamError as e:
+        raise ConfigError(f"mission.{e}") from None
+    return GcsConfig(vehicles, safety, mission)
+
+
+def load_config(path: str | Path) -> GcsConfig:
+    """Read and validate a configuration file."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    try:
+        return from_dict(data)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None

@@ -1,0 +1,142 @@
+"""`swarmcap sim` and `swarmcap fly`: connect, check, take off, fly the mission, land.
+
+`sim` starts simulated PX4 vehicles (sitl.SimSwarm: 4 capture + 1 target by default) on
+the PX4 SITL ports and flies them through the same MAVSDK path as `fly` does a real or
+SITL swarm from its configuration file. Ctrl-C lands every vehicle and waits for them to
+disarm. `--headless --duration T --json` prints the flight's summary as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import math
+import signal
+import sys
+
+from gcs.config import ConfigError, GcsConfig, SafetyConfig, VehicleConfig, load_config
+from gcs.flight import Flight
+from gcs.link import LinkError, connect
+from mission.params import MissionParams
+
+
+def sim_layout(pursuers: int, base_port: int = 14540, host: str = "127.0.0.1",
+               ports: list[int] | None = None, **spec_kw):
+    """(GcsConfig, [VehicleSpec]) of a simulated swarm: capture UAVs spawned in a row on
+    the west side of the arena, the target on the east side, 2 m apart. PX4 SITL's ports
+    from `base_port`, or one ground-station port per vehicle from `ports` (tests)."""
+    from sitl.spec import VehicleSpec
+
+    specs, vehicles = [], []
+    n = pursuers + 1
+    for i in range(n):
+        if i < pursuers:
+            spawn = (-7.0, -2.0 * (pursuers - 1) / 2 + 2.0 * i, 0.0)
+            name, role = f"c{i + 1}", "capture"
+        else:
+            spawn, name, role = (6.0, 0.0, 0.0), "target", "target"
+        kw = {"remote_port": ports[i], "local_port": 0} if ports else {}
+        spec = VehicleSpec(instance=i, spawn=spawn, base_port=base_port, host=host,
+                           **{"boot_time": 0.5, **kw, **spec_kw})
+        specs.append(spec)
+        vehicles.append(VehicleConfig(name, role, f"udpin://{host}:{spec.remote}", spec.sysid,
+                                      spawn))
+    half = max(10.0, 2.0 * pursuers / 2 + 4)
+    safety = SafetyConfig(geofence_lo=(-half, -half, 0.5), geofence_hi=(half, half, 6.5))
+    mission = MissionParams().replace(arena={"lo": [-half, -half, 0.5],
+                                             "hi": [half, half, 6.5]})
+    return GcsConfig(tuple(vehicles), safety, mission), specs
+
+
+async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
+              stop_on_capture: bool = False, log=print) -> dict:
+    """The whole flight; returns the summary."""
+    mavsdk, links = await connect(cfg)
+    flight = Flight(cfg, links, log=log)
+    loop = asyncio.get_running_loop()
+    task = asyncio.current_task()
+    with contextlib.suppress(NotImplementedError, RuntimeError):
+        loop.add_signal_handler(signal.SIGINT, task.cancel)
+    try:
+        problems = await flight.wait_preflight()
+        if problems:
+            table = "\n".join(f"  {name:<12} {what}" for name, what in problems)
+            raise RuntimeError(f"pre-flight checks failed:\n{table}")
+        await flight.takeoff()
+        await flight.start_offboard()
+        await flight.control(duration, stop_on_capture=stop_on_capture)
+        await flight.land_and_wait()
+    except asyncio.CancelledError:
+        flight.event("operator", "Ctrl-C: landing all")
+        await flight.land_and_wait()
+    finally:
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.remove_signal_handler(signal.SIGINT)
+        for v in links.values():
+            v.close()
+        mavsdk.destroy()
+    return flight.summary()
+
+
+def add_sim_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--pursuers", type=int, default=4, help="capture vehicles (default 4)")
+    _common(p)
+
+
+def add_fly_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", help="ground-station configuration (TOML)")
+    _common(p)
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--headless", action="store_true", help="no web view")
+    p.add_argument("--duration", type=float, default=None,
+                   help="seconds of mission flight before landing (default: until Ctrl-C)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def _report(summary: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps({k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                          for k, v in summary.items()}, indent=2))
+        return
+    print("\nflight summary")
+    for k, v in summary.items():
+        if k != "events":
+            print(f"  {k:<28} {v}")
+
+
+def main_sim(args: argparse.Namespace) -> int:
+    from sitl.swarm import SimSwarm
+
+    if not 1 <= args.pursuers <= 16:
+        print(f"swarmcap sim: --pursuers {args.pursuers}: must be in 1..16", file=sys.stderr)
+        return 2
+    cfg, specs = sim_layout(args.pursuers)
+    log = None if args.json else print
+    try:
+        with SimSwarm(specs):
+            summary = asyncio.run(fly(cfg, args.duration, args.headless, log=log))
+    except (OSError, LinkError, RuntimeError) as e:
+        print(f"swarmcap sim: {e}", file=sys.stderr)
+        return 1
+    _report(summary, args.json)
+    return 0
+
+
+def main_fly(args: argparse.Namespace) -> int:
+    try:
+        cfg = load_config(args.config)
+    except ConfigError as e:
+        print(f"swarmcap fly: {e}", file=sys.stderr)
+        return 2
+    log = None if args.json else print
+    try:
+        summary = asyncio.run(fly(cfg, args.duration, args.headless, log=log))
+    except (LinkError, RuntimeError) as e:
+        print(f"swarmcap fly: {e}", file=sys.stderr)
+        return 1
+    _report(summary, args.json)
+    return 0

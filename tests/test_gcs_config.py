@@ -1,0 +1,73 @@
+"""The ground station's configuration: what is accepted, and refusals naming the field."""
+
+from __future__ import annotations
+
+import pytest
+
+from gcs.config import ConfigError, load_config
+
+GOOD = """
+[[vehicle]]
+name = "c1"
+role = "capture"
+url = "udpin://0.0.0.0:14540"
+system_id = 1
+origin = [-7.0, 0.0, 0.0]
+
+[[vehicle]]
+name = "t"
+role = "target"
+url = "udpin://0.0.0.0:14541"
+system_id = 2
+
+[safety]
+takeoff_altitude = 2.5
+min_separation = 0.4
+geofence_lo = [-8.0, -8.0, 0.5]
+geofence_hi = [8.0, 8.0, 5.0]
+
+[mission]
+method = "paper"
+[mission.pipeline]
+v_e = 0.6
+"""
+
+
+def test_good_config(tmp_path):
+    f = tmp_path / "swarm.toml"
+    f.write_text(GOOD)
+    cfg = load_config(f)
+    assert [v.name for v in cfg.captures] == ["c1"] and cfg.target.name == "t"
+    assert cfg.captures[0].origin == (-7.0, 0.0, 0.0)
+    assert cfg.mission.method == "paper" and cfg.mission.pipeline.v_e == 0.6
+    # The safety table sets the mission's arena and safety radius.
+    assert cfg.mission.arena.hi == (8.0, 8.0, 5.0) and cfg.mission.pipeline.r_s == 0.2
+
+
+@pytest.mark.parametrize("change, words", [
+    (('system_id = 2', 'system_id = 1'), "vehicle[1].system_id = 1: duplicate of vehicle[0]"),
+    (('role = "target"', 'role = "capture"'), "exactly one vehicle must have role"),
+    (('role = "target"', 'role = "chaser"'), "vehicle[1].role = 'chaser'"),
+    (('url = "udpin://0.0.0.0:14541"', 'url = "14541"'), "vehicle[1].url = '14541'"),
+    (('origin = [-7.0, 0.0, 0.0]', 'origin = [1, 2]'), "vehicle[0].origin"),
+    (('takeoff_altitude = 2.5', 'takeoff_altitude = 500'), "safety.takeoff_altitude = 500"),
+    (('takeoff_altitude = 2.5', 'altitude = 2'), "safety.altitude: unknown key"),
+    (('v_e = 0.6', 'v_e = 9.0'), "mission.pipeline.v_e = 9.0"),
+    (('v_e = 0.6', 'wheel = 1'), "mission.pipeline.wheel: unknown key"),
+])
+def test_bad_config_is_refused_naming_the_field(tmp_path, change, words):
+    f = tmp_path / "bad.toml"
+    f.write_text(GOOD.replace(*change))
+    with pytest.raises(ConfigError) as e:
+        load_config(f)
+    assert words in str(e.value) and "bad.toml" in str(e.value)
+
+
+def test_fly_refuses_a_bad_config_in_one_line(tmp_path, capsys):
+    from gcs.cli import main
+
+    f = tmp_path / "bad.toml"
+    f.write_text(GOOD.replace("system_id = 2", "system_id = 1"))
+    assert main(["fly", str(f), "--headless"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "duplicate" in err and len(err.splitlines()) == 1

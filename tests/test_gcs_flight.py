@@ -1,0 +1,120 @@
+"""The ground station end to end: simulated PX4 vehicles over loopback, real MAVSDK 4.
+
+One flight carries the long checks in order (capture, a link cut and the ring of three,
+a stalled loop and the watchdog, land-all); kill-all and Ctrl-C fly on their own.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+from conftest_sitl import free_udp_ports
+from mavsdk.plugins.telemetry import FlightMode
+
+from gcs.flight import Flight
+from gcs.link import connect
+from gcs.run import sim_layout
+from mission.capture import LOST, gap_error
+from sitl.swarm import SimSwarm
+
+
+async def _airborne(cfg):
+    gcs, links = await connect(cfg)
+    flight = Flight(cfg, links, log=None)
+    assert await flight.wait_preflight() == []
+    await flight.takeoff()
+    await flight.start_offboard()
+    return gcs, links, flight
+
+
+def _close(gcs, links):
+    for v in links.values():
+        v.close()
+    gcs.destroy()
+
+
+def test_capture_link_loss_watchdog_and_land_all():
+    cfg, specs = sim_layout(4, ports=free_udp_ports(5))
+    r_s = cfg.mission.pipeline.r_s
+
+    async def go(swarm):
+        gcs, links, flight = await _airborne(cfg)
+        try:
+            # 1. Capture (SPEC.md's success) within 60 s of mission flight, no pair too close.
+            await flight.control(60.0, stop_on_capture=True)
+            assert flight.state.captured, flight.summary()
+            assert flight.state.min_separation >= 2 * r_s
+            # 2. Cut one capture vehicle's link: it leaves, the three re-form an even ring.
+            swarm.call(swarm.vehicle(links["c1"].cfg.system_id).cut_link)
+            await flight.control(15.0)
+            assert flight.state.out.phase[0] == LOST
+            s = flight.state
+            three = s.positions[1:]
+            assert gap_error(three, np.ones(3, bool), s.target) < 0.2
+            d = np.linalg.norm(three - s.target, axis=1)
+            assert (np.abs(d - cfg.mission.pipeline.r_l) <= cfg.mission.pipeline.r_x).all()
+            assert any("c1 left the mission" in e.text for e in s.events)
+            # 3. A stalled loop: the watchdog holds every vehicle we fly.
+            flight.inject_stall(1.0)
+            await flight.control(1.5)
+            assert flight.mode == "holding"
+            assert any("watchdog holds all" in e.text for e in s.events)
+            await asyncio.sleep(1.5)  # PX4 reports the mode in its 1 Hz heartbeat
+            flown = [v for v in links.values() if v.name != "c1"]
+            assert all(v.flight_mode == FlightMode.HOLD for v in flown), flight.modes()
+            # 4. Land all reaches every vehicle still linked.
+            await flight.land_all()
+            assert await flight.wait_disarmed(40.0)
+            summary = flight.summary()
+            assert summary["overruns"] <= 1 and summary["captured"]
+        finally:
+            _close(gcs, links)
+
+    with SimSwarm(specs) as swarm:
+        asyncio.run(go(swarm))
+
+
+def test_kill_all_needs_confirmation_and_reaches_every_vehicle():
+    cfg, specs = sim_layout(2, ports=free_udp_ports(3))
+
+    async def go():
+        gcs, links, flight = await _airborne(cfg)
+        try:
+            try:
+                await flight.kill_all()
+                raise AssertionError("kill without confirmation went through")
+            except PermissionError:
+                pass
+            assert all(v.armed for v in links.values())
+            await flight.kill_all(confirm=True)
+            assert await flight.wait_disarmed(5.0)
+        finally:
+            _close(gcs, links)
+
+    with SimSwarm(specs):
+        asyncio.run(go())
+
+
+def test_ctrl_c_lands_all_and_waits_for_disarm():
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    p = subprocess.Popen([sys.executable, "-m", "gcs.cli", "sim", "--pursuers", "2",
+                          "--headless"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         text=True, env=env)
+    lines = []
+    deadline = time.monotonic() + 60
+    for line in p.stdout:
+        lines.append(line)
+        if "offboard started" in line or time.monotonic() > deadline:
+            break
+    time.sleep(3.0)
+    p.send_signal(signal.SIGINT)
+    out, _ = p.communicate(timeout=90)
+    text = "".join(lines) + out
+    assert p.returncode == 0, text
+    assert "Ctrl-C: landing all" in text and "all disarmed" in text
