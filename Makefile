@@ -13,7 +13,7 @@ $(BIN)/.installed: pyproject.toml
 	touch $@
 
 run: $(BIN)/.installed
-	$(BIN)/swarmcap bench
+	$(BIN)/swarmcap sim
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check .

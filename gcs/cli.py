@@ -30,6 +30,18 @@ def _fly(args: argparse.Namespace) -> int:
     return main_fly(args)
 
 
+def _sitl(args: argparse.Namespace) -> int:
+    from sitl.cli import main
+
+    return main(args)
+
+
+def _px4(args: argparse.Namespace) -> int:
+    from sitl.px4 import main
+
+    return main(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="swarmcap",
@@ -45,6 +57,16 @@ def build_parser() -> argparse.ArgumentParser:
     f = sub.add_parser("fly", help="fly the mission with the vehicles of a configuration")
     add_fly_arguments(f)
     f.set_defaults(func=_fly)
+    from sitl.cli import add_arguments as add_sitl_arguments
+
+    v = sub.add_parser("sitl", help="simulated PX4 vehicles on PX4 SITL's ports (no PX4 needed)")
+    add_sitl_arguments(v)
+    v.set_defaults(func=_sitl)
+    from sitl.px4 import add_arguments as add_px4_arguments
+
+    x = sub.add_parser("px4", help="start N PX4 SITL (SIH) instances from a PX4-Autopilot build")
+    add_px4_arguments(x)
+    x.set_defaults(func=_px4)
 
     b = sub.add_parser("bench", help="time one full mission step, numba vs plain numpy")
     b.add_argument("--n", type=int, nargs="+", default=[4, 16, 64, 100, 256],

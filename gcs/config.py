@@ -195,3 +195,29 @@ def load_config(path: str | Path) -> GcsConfig:
         return from_dict(data)
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
+
+
+def swarm_config_text(vehicles: list[VehicleConfig], safety: SafetyConfig | None = None) -> str:
+    """The TOML of a configuration for `vehicles` (what the SITL harnesses write)."""
+    safety = safety or SafetyConfig()
+    out = ["# Written by swarmcap for the swarm it started; `swarmcap fly` flies it as it is.",
+           ""]
+    for v in vehicles:
+        out += ["[[vehicle]]", f'name = "{v.name}"', f'role = "{v.role}"', f'url = "{v.url}"',
+                f"system_id = {v.system_id}",
+                "origin = [{:.3f}, {:.3f}, {:.3f}]".format(*v.origin), ""]
+    out += ["[safety]"]
+    for k, val in safety.__dict__.items():
+        out.append(f"{k} = " + (f"[{', '.join(f'{c:g}' for c in val)}]"
+                                if isinstance(val, tuple) else f"{val:g}"))
+    return "\n".join(out) + "\n"
+
+
+def swarm_vehicles(spawns: list[tuple[float, float, float]], system_ids: list[int],
+                   urls: list[str]) -> list[VehicleConfig]:
+    """Vehicle entries for a started swarm: the last one is the target, the rest capture."""
+    n = len(spawns)
+    return [VehicleConfig(f"c{i + 1}" if i < n - 1 else "target",
+                          "capture" if i < n - 1 else "target", urls[i], system_ids[i],
+                          tuple(float(c) for c in spawns[i]))
+            for i in range(n)]

@@ -211,9 +211,23 @@ class Flight:
         s.t, s.positions, s.velocities, s.target, s.target_velocity = t, pos, vel, tpos, tvel
         s.out, s.active = out, active
 
-    async def control(self, duration: float | None = None, stop_on_capture: bool = False):
-        """The ~33 Hz loop until `duration` s (or capture, or a landing command)."""
+    def status_line(self) -> str:
+        s = self.state
+        if s.out is None:
+            return "no tick yet"
+        from mission.capture import PHASE_NAMES
+
+        ph = ", ".join(f"{c.name} {PHASE_NAMES[p]}" for c, p in zip(self.captures, s.out.phase,
+                                                                     strict=True))
+        cap = f"captured at {s.capture_time:.1f} s" if s.captured else "not captured"
+        return f"t {s.t:6.1f} s  {self.mode}  {cap}  [{ph}]"
+
+    async def control(self, duration: float | None = None, stop_on_capture: bool = False,
+                      status_every: float = 0.0):
+        """The ~33 Hz loop until `duration` s (or capture, or a landing command); with
+        status_every > 0, a status line to the log that often."""
         period = self.cfg.mission.dt
+        every = max(1, round(status_every / period)) if status_every > 0 else 0
         self._schedule = Schedule(period, self.stats)
         self._start_watchdog()
         t_start = time.monotonic()
@@ -226,6 +240,8 @@ class Flight:
                     self._stall = 0.0
                 self._tick(t, t0)
                 self.stats.compute.append(time.monotonic() - t0)
+                if every and k % every == 0 and self.log:
+                    self.log(self.status_line())
                 if duration is not None and time.monotonic() - t_start >= duration:
                     break
                 if stop_on_capture and self.state.captured:

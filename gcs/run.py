@@ -55,6 +55,7 @@ async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
     """The whole flight; returns the summary."""
     mavsdk, links = await connect(cfg)
     flight = Flight(cfg, links, log=log)
+    console = None
     loop = asyncio.get_running_loop()
     task = asyncio.current_task()
     with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -66,18 +67,59 @@ async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
             raise RuntimeError(f"pre-flight checks failed:\n{table}")
         await flight.takeoff()
         await flight.start_offboard()
-        await flight.control(duration, stop_on_capture=stop_on_capture)
-        await flight.land_and_wait()
+        console = None if headless else _operator_console(flight, loop)
+        await flight.control(duration, stop_on_capture=stop_on_capture,
+                             status_every=0.0 if headless else 2.0)
+        if flight.mode == "returning":
+            await flight.wait_disarmed(120.0)
+        elif flight.mode != "killed":
+            await flight.land_and_wait()
     except asyncio.CancelledError:
         flight.event("operator", "Ctrl-C: landing all")
         await flight.land_and_wait()
     finally:
+        if not headless and console is not None:
+            console()
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.remove_signal_handler(signal.SIGINT)
         for v in links.values():
             v.close()
         mavsdk.destroy()
     return flight.summary()
+
+
+HELP = ("operator: h = hold all, r = resume, l = land all, t = return all, "
+        "k = kill all (asks to confirm), Ctrl-C = land all and exit")
+
+
+def _operator_console(flight: Flight, loop: asyncio.AbstractEventLoop):
+    """Operator commands typed on stdin, one letter a line; returns the remover."""
+    if not sys.stdin or not sys.stdin.isatty():
+        return None
+    print(HELP)
+    armed_kill = [False]
+
+    def on_line() -> None:
+        word = sys.stdin.readline().strip().lower()
+        if armed_kill[0]:
+            armed_kill[0] = False
+            if word == "yes":
+                loop.create_task(flight.kill_all(confirm=True))
+            else:
+                print("kill cancelled")
+            return
+        actions = {"h": flight.hold_all, "r": flight.resume, "l": flight.land_all,
+                   "t": flight.return_all}
+        if word in actions:
+            loop.create_task(actions[word]())
+        elif word == "k":
+            armed_kill[0] = True
+            print("KILL ALL: motors stop and the vehicles fall. Type yes to confirm.")
+        elif word:
+            print(HELP)
+
+    loop.add_reader(sys.stdin.fileno(), on_line)
+    return lambda: loop.remove_reader(sys.stdin.fileno())
 
 
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:

@@ -118,3 +118,41 @@ def test_ctrl_c_lands_all_and_waits_for_disarm():
     text = "".join(lines) + out
     assert p.returncode == 0, text
     assert "Ctrl-C: landing all" in text and "all disarmed" in text
+
+
+def test_one_shared_port_vehicles_told_apart_by_system_id():
+    port = free_udp_ports(1)[0]
+    cfg, specs = sim_layout(2, ports=[port] * 3)
+    assert len({v.url for v in cfg.vehicles}) == 1
+
+    async def go():
+        gcs, links = await connect(cfg)
+        try:
+            flight = Flight(cfg, links, log=None)
+            assert await flight.wait_preflight() == []
+            # Each link reports its own vehicle: spawns differ by metres.
+            pos = {n: v.position for n, v in links.items()}
+            assert np.linalg.norm(pos["c1"] - pos["c2"]) > 1.5
+            assert np.linalg.norm(pos["c1"] - pos["target"]) > 5
+        finally:
+            _close(gcs, links)
+
+    with SimSwarm(specs):
+        asyncio.run(go())
+
+
+def test_missing_vehicle_is_reported_by_name():
+    from gcs.link import LinkError
+
+    cfg, specs = sim_layout(2, ports=free_udp_ports(3))
+
+    async def go():
+        try:
+            await connect(cfg, timeout=2.0)
+        except LinkError as e:
+            return str(e)
+        raise AssertionError("connected to a vehicle that is not there")
+
+    with SimSwarm(specs[:2]):  # the target never starts
+        text = asyncio.run(go())
+    assert "target (system id 3" in text and "not found" in text

@@ -1,0 +1,437 @@
+"""One simulated PX4 multicopter, without I/O: commander, navigator, battery, dynamics.
+
+The commander copies the PX4 behaviour the ground station has to live with: modes that
+cannot run are refused ("Switching to Offboard is currently not available" without a
+setpoint younger than COM_OF_LOSS_T); arming is refused when not ready, when the battery
+is critical, or when the intended mode cannot run; losing the offboard setpoints while
+armed triggers the failsafe, which with no RC is Return (COM_OBL_RC_ACT's manual modes
+need RC, so NAV_RCL_ACT decides). A failsafe action holds until the user selects a mode
+or the vehicle disarms; after disarming the intended mode (Offboard) is reported and
+arming stays denied until another mode is selected.
+
+World frame ENU (z up, mission convention); local NED about the spawn point, which is
+the EKF origin; times in seconds since boot. `step(dt)` advances everything by dt.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from mission.vehicle import VehicleModel, VehicleParams
+from sitl.failsafe import (
+    DISARM,
+    TERMINATE,
+    battery_action,
+    data_link_loss_action,
+    offboard_loss_action,
+    severity,
+)
+from sitl.frames import GRAVITY, enu_to_ned, ned_to_enu, wrap_pi
+from sitl.modes import Mode
+from sitl.navigator import land_speed, limit_velocity, track
+from sitl.params import ParamStore
+
+__all__ = ["Autopilot", "Setpoint"]
+
+ACCEPTED = mav.MAV_RESULT_ACCEPTED
+REJECTED = mav.MAV_RESULT_TEMPORARILY_REJECTED
+DENIED = mav.MAV_RESULT_DENIED
+
+INFO, WARNING, CRITICAL = (mav.MAV_SEVERITY_INFO, mav.MAV_SEVERITY_WARNING,
+                           mav.MAV_SEVERITY_CRITICAL)
+
+TAKEOFF_CMD_UP = 0.2  # m/s: an upward command above this lifts a landed, armed vehicle
+LAND_DETECT_S = 0.35  # s resting on the ground, descending or still, before "landed"
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """An offboard setpoint in local NED: position and/or velocity (None = ignored),
+    yaw (rad) and yaw rate (rad/s) (None = ignored); body: velocity in the body frame."""
+
+    position: tuple[float, float, float] | None = None
+    velocity: tuple[float, float, float] | None = None
+    yaw: float | None = None
+    yaw_rate: float | None = None
+    body: bool = False
+
+
+class Autopilot:
+    """A simulated PX4: call the command methods as MAVLink delivers them, step() at a
+    fixed rate, and read the state attributes for telemetry."""
+
+    def __init__(self, spawn, params: ParamStore | None = None,
+                 model: VehicleParams | None = None, yaw: float = 0.0,
+                 boot_time: float = 1.0) -> None:
+        spawn = np.asarray(spawn, dtype=np.float64)
+        if spawn.shape != (3,) or not np.all(np.isfinite(spawn)):
+            raise ValueError(f"spawn = {spawn!r}: must be 3 finite numbers (world ENU, m)")
+        if not 0.0 <= boot_time <= 120.0:
+            raise ValueError(f"boot_time = {boot_time!r}: must be in [0, 120] s")
+        self.params = params if params is not None else ParamStore()
+        self.spawn = spawn.copy()
+        self.ground = float(spawn[2])
+        self.home = spawn.copy()
+        self.home_version = 0  # incremented whenever home moves (HOME_POSITION is resent)
+        self.boot_time = float(boot_time)
+        self.model = VehicleModel(model)
+        self.model.reset(spawn)
+        self.t = 0.0
+        self.armed = False
+        self.landed = True
+        self.user_mode = Mode.HOLD
+        self.failsafe: Mode | str | None = None
+        self.yaw = wrap_pi(float(yaw))
+        self.yaw_rate = 0.0
+        self.setpoint: Setpoint | None = None
+        self.setpoint_time = -math.inf
+        self.gcs_heartbeat_time: float | None = None
+        self.battery = 1.0  # remaining fraction
+        self.battery_drain = 0.0  # %/s while armed (fault injection)
+        self.notices: list[tuple[int, str]] = []  # (severity, text) for STATUSTEXT
+        self.cmd = np.zeros(3)  # last velocity command, world ENU
+        self._target = spawn.copy()  # hold / takeoff / land / return position
+        self._rtl_phase = ""
+        self._nav: Mode | str | None = None
+        self._arm_time = 0.0
+        self._took_off = False
+        self._ground_time = 0.0
+        self._landed_time = 0.0
+        self._bat_level = 0  # 0 ok, 1 low, 2 critical, 3 emergency
+
+    # ------------------------------------------------------------------ state queries
+
+    @property
+    def ready(self) -> bool:
+        """Estimator and GPS ready (after boot_time) and some battery left."""
+        return self.t >= self.boot_time and self.battery > 0.0
+
+    @property
+    def nav_mode(self) -> Mode:
+        """The navigation state, as HEARTBEAT reports it: the failsafe's mode while one
+        is active and armed, else the user's intended mode."""
+        if self.armed and isinstance(self.failsafe, Mode):
+            return self.failsafe
+        return self.user_mode
+
+    @property
+    def position(self) -> np.ndarray:
+        """World ENU position (m)."""
+        return self.model.pos[0]
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """World ENU velocity (m/s)."""
+        return self.model.vel[0]
+
+    @property
+    def local_position(self) -> np.ndarray:
+        """Local NED position about the EKF origin (the spawn point)."""
+        return enu_to_ned(self.position - self.spawn)
+
+    @property
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE for EXTENDED_SYS_STATE."""
+        if self.landed:
+            return mav.MAV_LANDED_STATE_ON_GROUND
+        nav = self.nav_mode
+        if nav is Mode.TAKEOFF:
+            return mav.MAV_LANDED_STATE_TAKEOFF
+        if nav is Mode.LAND or (nav is Mode.RTL and self._rtl_phase == "land"):
+            return mav.MAV_LANDED_STATE_LANDING
+        return mav.MAV_LANDED_STATE_IN_AIR
+
+    def offboard_available(self) -> bool:
+        """A setpoint younger than COM_OF_LOSS_T has arrived."""
+        return (self.setpoint is not None
+                and self.t - self.setpoint_time <= self.params["COM_OF_LOSS_T"])
+
+    def can_run(self, mode: Mode) -> bool:
+        """Whether PX4 would let the vehicle be in `mode` now."""
+        if mode.needs_rc or mode is Mode.MISSION:  # no RC; the mission is always empty
+            return False
+        if mode is Mode.OFFBOARD:
+            return self.ready and self.offboard_available()
+        return self.ready
+
+    def arming_denied(self) -> str | None:
+        """Why arming is refused now, or None if it is allowed."""
+        if not self.ready:
+            return "Arming denied: Resolve system health failures first"
+        if self.battery <= self.params["BAT_CRIT_THR"]:
+            return "Arming denied: battery critically low"
+        if not self.landed:
+            return "Arming denied: vehicle not landed"
+        if not self.can_run(self.user_mode):
+            return f"Arming denied: {self.user_mode.label} mode not available"
+        return None
+
+    # ------------------------------------------------------------------- commands
+
+    def notify(self, severity: int, text: str) -> None:
+        self.notices.append((severity, text[:50]))
+
+    def arm(self, force: bool = False) -> int:
+        """MAV_CMD_COMPONENT_ARM_DISARM(1): a MAV_RESULT."""
+        if self.armed:
+            return ACCEPTED
+        reason = None if force else self.arming_denied()
+        if reason is not None:
+            self.notify(CRITICAL, reason)
+            return REJECTED
+        self.armed = True
+        self._arm_time = self.t
+        self._took_off = False
+        self._landed_time = self.t
+        self.failsafe = None
+        self._nav = None
+        self.home = self.position.copy()  # PX4 sets home on arming
+        self.home_version += 1
+        self.notify(INFO, "Armed by external command")
+        return ACCEPTED
+
+    def disarm(self, force: bool = False) -> int:
+        """MAV_CMD_COMPONENT_ARM_DISARM(0); force (21196) also in the air, motors off."""
+        if not self.armed:
+            return ACCEPTED
+        if not self.landed and not force:
+            self.notify(CRITICAL, "Disarming denied: not landed")
+            return DENIED
+        self._disarm("Disarmed by external command")
+        return ACCEPTED
+
+    def set_mode(self, mode: Mode) -> int:
+        """A mode change request (DO_SET_MODE and the mode commands)."""
+        if not self.can_run(mode):
+            self.notify(CRITICAL, f"Switching to {mode.label} is currently not available")
+            return REJECTED
+        if self.failsafe is not None:
+            self.notify(INFO, "Failsafe cleared by mode change")
+        self.failsafe = None  # the user takes over
+        self.user_mode = mode
+        self._nav = None  # re-enter, even the same mode
+        return ACCEPTED
+
+    def takeoff(self, altitude_amsl: float = math.nan, ref_alt: float = 0.0) -> int:
+        """MAV_CMD_NAV_TAKEOFF: climb to altitude_amsl (NaN: MIS_TAKEOFF_ALT above the
+        ground) and hold there; ref_alt is the AMSL altitude of the world origin."""
+        result = self.set_mode(Mode.TAKEOFF)
+        if result == ACCEPTED:
+            up = (self.ground + self.params["MIS_TAKEOFF_ALT"] if math.isnan(altitude_amsl)
+                  else altitude_amsl - ref_alt)
+            self._target = np.array([self.position[0], self.position[1],
+                                     max(up, self.ground + 0.5)])
+            self._nav = Mode.TAKEOFF
+        return result
+
+    def offboard_setpoint(self, sp: Setpoint) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED: recorded in any mode, flown in Offboard."""
+        self.setpoint = sp
+        self.setpoint_time = self.t
+
+    def set_home(self, enu) -> None:
+        """MAV_CMD_DO_SET_HOME."""
+        self.home = np.asarray(enu, dtype=np.float64).copy()
+        self.home_version += 1
+
+    # ------------------------------------------------------------------ stepping
+
+    def step(self, dt: float) -> None:
+        """Advance by dt (s): commander checks, navigation, dynamics, yaw, battery."""
+        if not dt > 0.0:
+            raise ValueError(f"dt = {dt!r}: must be > 0")
+        self.t += dt
+        self._check_failsafes()
+        self._auto_disarm()
+        if self.armed:
+            self.cmd = self._navigate()
+            self._fly(dt)
+        else:
+            self.cmd = np.zeros(3)
+            self._fall(dt)
+        self._turn(dt)
+        self._drain(dt)
+
+    def _disarm(self, text: str) -> None:
+        self.armed = False
+        self.failsafe = None
+        self._nav = None
+        self.notify(INFO, text)
+
+    def _trigger(self, action: Mode | str, why: str) -> None:
+        """Latch a failsafe action unless an equal or worse one is active."""
+        if self.failsafe is not None and severity(self.failsafe) >= severity(action):
+            return
+        label = action.label if isinstance(action, Mode) else action.capitalize()
+        self.notify(CRITICAL, f"Failsafe: {why}, triggering {label}")
+        if action in (DISARM, TERMINATE):
+            self._disarm(f"Disarmed by failsafe ({action})")
+            return
+        self.failsafe = action
+
+    def _check_failsafes(self) -> None:
+        if not self.armed:
+            return
+        p = self.params
+        if self.user_mode is Mode.OFFBOARD and not self.offboard_available():
+            self._trigger(offboard_loss_action(p), "no offboard signal")
+        dll = data_link_loss_action(p)
+        if (dll is not None and self.gcs_heartbeat_time is not None
+                and self.t - self.gcs_heartbeat_time > p["COM_DL_LOSS_T"]):
+            self._trigger(dll, "data link lost")
+        level = (3 if self.battery <= p["BAT_EMERGEN_THR"] else
+                 2 if self.battery <= p["BAT_CRIT_THR"] else
+                 1 if self.battery <= p["BAT_LOW_THR"] else 0)
+        if level > self._bat_level:
+            self._bat_level = level
+            text = ("", "Low battery level", "Critical battery level",
+                    "Emergency battery level")[level]
+            action = battery_action(level, p)
+            if action is None:
+                self.notify(WARNING if level == 1 else CRITICAL, text)
+            else:
+                self._trigger(action, text.lower())
+
+    def _auto_disarm(self) -> None:
+        if not (self.armed and self.landed):
+            return
+        p = self.params
+        if self._took_off:
+            delay = p["COM_DISARM_LAND"]
+            if delay > 0 and self.t - self._landed_time >= delay:
+                self._disarm("Disarmed by landing")
+        else:
+            delay = p["COM_DISARM_PRFLT"]
+            if delay > 0 and self.t - self._arm_time >= delay:
+                self._disarm("Disarmed: no takeoff after arming")
+
+    def _enter(self, nav) -> None:
+        """Initialise the navigator for a newly active navigation state."""
+        self._nav = nav
+        pos = self.position
+        if nav is Mode.HOLD or nav is Mode.LAND:
+            self._target = pos.copy()
+        elif nav is Mode.RTL:
+            climb_to = self.home[2] + self.params["RTL_RETURN_ALT"]
+            self._target = np.array([pos[0], pos[1], max(pos[2], climb_to)])
+            self._rtl_phase = "climb"
+        elif nav is Mode.TAKEOFF:  # entered by a mode change: PX4's default altitude
+            self._target = np.array([pos[0], pos[1],
+                                     self.ground + self.params["MIS_TAKEOFF_ALT"]])
+
+    def _navigate(self) -> np.ndarray:
+        """The velocity command (world ENU) of the active navigation state."""
+        nav = self.nav_mode
+        if nav is not self._nav:
+            self._enter(nav)
+        p, pos = self.params, self.position
+        if nav is Mode.OFFBOARD:
+            return self._offboard_command()
+        if nav is Mode.TAKEOFF:
+            v = track(pos, self._target, p)
+            v[2] = min(v[2], p["MPC_TKO_SPEED"])
+            if abs(self._target[2] - pos[2]) < 0.1:
+                self.user_mode = Mode.HOLD  # PX4 loiters once at takeoff altitude
+                self._enter(Mode.HOLD)
+            return v
+        if nav is Mode.LAND or (nav is Mode.RTL and self._rtl_phase == "land"):
+            v = track(pos, self._target, p)
+            v[2] = -land_speed(pos[2] - self.ground, p)
+            return v
+        if nav is Mode.RTL:
+            if self._rtl_phase == "climb" and abs(self._target[2] - pos[2]) < 0.2:
+                self._rtl_phase = "return"
+                self._target = np.array([self.home[0], self.home[1], self._target[2]])
+            if (self._rtl_phase == "return"
+                    and math.hypot(*(self._target[:2] - pos[:2])) < 0.3):
+                self._rtl_phase = "land"
+            return track(pos, self._target, p)
+        return track(pos, self._target, p)  # HOLD (and any state that holds)
+
+    def _offboard_command(self) -> np.ndarray:
+        sp, p = self.setpoint, self.params
+        if sp is None:
+            return np.zeros(3)
+        v = np.zeros(3)
+        if sp.velocity is not None:
+            vel = np.asarray(sp.velocity, dtype=np.float64)
+            if sp.body:  # forward-right-down at the current heading
+                c, s = math.cos(self.yaw), math.sin(self.yaw)
+                vel = np.array([c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2]])
+            v = ned_to_enu(vel)
+        if sp.position is not None:
+            target = self.spawn + ned_to_enu(sp.position)
+            v = track(self.position, target, p, feedforward=v, xy_max=p["MPC_XY_VEL_MAX"])
+        return limit_velocity(v, p["MPC_XY_VEL_MAX"], p["MPC_Z_VEL_MAX_UP"],
+                              p["MPC_Z_VEL_MAX_DN"])
+
+    def _fly(self, dt: float) -> None:
+        """Motors on: the calibrated velocity response, with the ground as a floor."""
+        m = self.model
+        if self.landed:
+            if self.cmd[2] <= TAKEOFF_CMD_UP:
+                self._rest()
+                return
+            self.landed = False
+            self._took_off = True
+            self._ground_time = 0.0
+        m.step(self.cmd, dt)
+        pos, vel = m.pos[0], m.vel[0]
+        if pos[2] <= self.ground + 0.02:
+            if pos[2] < self.ground:
+                pos[2] = self.ground
+                if vel[2] < 0.0:
+                    vel[2] = 0.0
+                    m.state[0, 2] = max(m.state[0, 2], 0.0)
+                    m.state[0, 5] = max(m.state[0, 5], 0.0)
+            still = math.sqrt(vel @ vel) < 0.3 and self.cmd[2] <= TAKEOFF_CMD_UP
+            self._ground_time = self._ground_time + dt if still else 0.0
+            if self._ground_time >= LAND_DETECT_S:
+                self.landed = True
+                self._landed_time = self.t
+                self._rest()
+        else:
+            self._ground_time = 0.0
+
+    def _rest(self) -> None:
+        m = self.model
+        m.pos[0, 2] = self.ground
+        m.vel[:] = 0.0
+        m.state[:] = 0.0
+
+    def _fall(self, dt: float) -> None:
+        """Motors off: free fall until the ground."""
+        if self.landed:
+            return
+        m = self.model
+        m.state[:] = 0.0
+        m.vel[0, 2] -= GRAVITY * dt
+        m.pos[0] += m.vel[0] * dt
+        if m.pos[0, 2] <= self.ground:
+            self.landed = True
+            self._landed_time = self.t
+            self._rest()
+
+    def _turn(self, dt: float) -> None:
+        """Yaw: PX4's heading P loop (MC_YAW_P 2.8) within MPC_YAWRAUTO_MAX."""
+        rate = 0.0
+        sp = self.setpoint
+        if self.armed and not self.landed and self.nav_mode is Mode.OFFBOARD and sp:
+            max_rate = math.radians(self.params["MPC_YAWRAUTO_MAX"])
+            if sp.yaw is not None:
+                rate = 2.8 * wrap_pi(sp.yaw - self.yaw)
+            elif sp.yaw_rate is not None:
+                rate = sp.yaw_rate
+            rate = min(max(rate, -max_rate), max_rate)
+        self.yaw_rate = rate
+        self.yaw = wrap_pi(self.yaw + rate * dt)
+
+    def _drain(self, dt: float) -> None:
+        if self.armed and self.battery_drain > 0.0:
+            self.battery = max(0.0, self.battery - self.battery_drain / 100.0 * dt)
+        if self.battery <= 0.0 and self.armed and not self.landed:
+            self._trigger(Mode.LAND, "battery empty")

@@ -1,0 +1,137 @@
+"""What one simulated vehicle is: where it spawns, its ids and ports, faults, settings.
+
+Ports follow PX4 SITL: instance i has system id i + 1, binds 14580 + i and sends to the
+offboard API port 14540 + i on 127.0.0.1; instances 10 and above all send to 14549 (told
+apart by system id). `base_port` shifts the whole layout (remote base + i, local
+base + 40 + i), so tests can run swarms side by side.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as mav
+
+from mission.vehicle import VehicleParams
+from sitl.faults import Faults
+from sitl.params import ParamStore
+from sitl.telemetry import STREAMS
+
+__all__ = ["PX4_BASE_PORT", "VehicleSpec", "px4_specs"]
+
+PX4_BASE_PORT = 14540
+SHARED_FROM = 10  # PX4: instances >= 10 share the last offboard port, base + 9
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """One simulated PX4 (all fields optional).
+
+    instance: PX4 instance number; system id and default ports derive from it.
+    spawn: world ENU position (m) at boot: the EKF (local NED) origin and first home.
+    system_id: MAVLink system id (default instance + 1).
+    base_port, remote_port, local_port: see the module doc; local_port 0 = any free port.
+    host: address of the ground station (datagrams go to host:remote_port).
+    bind: local address to bind.
+    yaw_deg: initial heading (deg, 0 = north).
+    boot_time: s until the estimator and GPS are ready (health ok, armable).
+    physics_rate: Hz of the vehicle's fixed-step loop.
+    rates: message name -> Hz, overriding the default stream rates (0 = off).
+    params: PX4 parameter overrides (sitl.params.PARAMS names).
+    faults: initial fault injection (changeable at run time).
+    model: constants of the velocity response (mission.vehicle).
+    first_mode_ack: the immediate ack of mode changes before commander's answer
+    (MAV_RESULT_ACCEPTED as PX4, MAV_RESULT_IN_PROGRESS, or None for one ack only).
+    seed: random seed of the packet loss.
+    """
+
+    instance: int = 0
+    spawn: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    system_id: int | None = None
+    base_port: int = PX4_BASE_PORT
+    remote_port: int | None = None
+    local_port: int | None = None
+    host: str = "127.0.0.1"
+    bind: str = "127.0.0.1"
+    yaw_deg: float = 0.0
+    boot_time: float = 1.0
+    physics_rate: float = 100.0
+    rates: Mapping[str, float] = field(default_factory=dict)
+    params: Mapping[str, float] = field(default_factory=dict)
+    faults: Faults = field(default_factory=Faults)
+    model: VehicleParams = field(default_factory=VehicleParams)
+    first_mode_ack: int | None = mav.MAV_RESULT_ACCEPTED
+    seed: int | None = None
+
+    def __post_init__(self) -> None:
+        def bad(name, why):
+            raise ValueError(f"VehicleSpec.{name} = {getattr(self, name)!r}: {why}")
+
+        if not isinstance(self.instance, int) or not 0 <= self.instance <= 254:
+            bad("instance", "must be an integer in [0, 254]")
+        if (len(self.spawn) != 3
+                or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in self.spawn)):
+            bad("spawn", "must be 3 finite numbers (world ENU, m)")
+        if self.system_id is not None and not (isinstance(self.system_id, int)
+                                               and 1 <= self.system_id <= 254):
+            bad("system_id", "must be an integer in [1, 254] or None")
+        if not isinstance(self.base_port, int) or not 1024 <= self.base_port <= 65535 - 300:
+            bad("base_port", "must be an integer in [1024, 65235]")
+        if self.remote_port is not None and not (isinstance(self.remote_port, int)
+                                                 and 1 <= self.remote_port <= 65535):
+            bad("remote_port", "must be an integer in [1, 65535] or None")
+        if self.local_port is not None and not (isinstance(self.local_port, int)
+                                                and 0 <= self.local_port <= 65535):
+            bad("local_port", "must be an integer in [0, 65535] or None")
+        for name in ("host", "bind"):
+            try:
+                ipaddress.ip_address(getattr(self, name))
+            except ValueError:
+                bad(name, "must be an IP address")
+        if not 0.0 <= self.boot_time <= 120.0:
+            bad("boot_time", "must be in [0, 120] s")
+        if not 20.0 <= self.physics_rate <= 1000.0:
+            bad("physics_rate", "must be in [20, 1000] Hz")
+        for name, hz in self.rates.items():
+            if name not in STREAMS:
+                bad("rates", f"unknown message {name!r}: known are {', '.join(STREAMS)}")
+            if not isinstance(hz, (int, float)) or not 0.0 <= hz <= 1000.0:
+                bad("rates", f"{name} rate must be in [0, 1000] Hz")
+        ParamStore(self.params)  # raises ValueError naming the bad parameter
+        if not isinstance(self.faults, Faults):
+            bad("faults", "must be a sitl.faults.Faults")
+        if self.first_mode_ack not in (None, mav.MAV_RESULT_ACCEPTED,
+                                       mav.MAV_RESULT_IN_PROGRESS):
+            bad("first_mode_ack", "must be MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS or None")
+
+    @property
+    def sysid(self) -> int:
+        return self.system_id if self.system_id is not None else self.instance + 1
+
+    @property
+    def remote(self) -> int:
+        """The ground station's port this vehicle sends to."""
+        if self.remote_port is not None:
+            return self.remote_port
+        return self.base_port + min(self.instance, SHARED_FROM - 1)
+
+    @property
+    def local(self) -> int:
+        """The port this vehicle binds (0: any)."""
+        return self.local_port if self.local_port is not None else self.base_port + 40 + \
+            self.instance
+
+
+def px4_specs(n: int, spacing: float = 2.0, base_port: int = PX4_BASE_PORT,
+              **common) -> list[VehicleSpec]:
+    """n vehicles as PX4 SITL numbers them (instances 0..n-1), spawned `spacing` m apart
+    along world east; `common` sets the other VehicleSpec fields of all of them."""
+    if not isinstance(n, int) or not 1 <= n <= 254:
+        raise ValueError(f"n = {n!r}: must be an integer in [1, 254]")
+    if not isinstance(spacing, (int, float)) or not 0.0 <= spacing <= 1000.0:
+        raise ValueError(f"spacing = {spacing!r}: must be in [0, 1000] m")
+    return [VehicleSpec(instance=i, spawn=(i * float(spacing), 0.0, 0.0), base_port=base_port,
+                        **common) for i in range(n)]

@@ -1,0 +1,98 @@
+"""Helpers for the SITL tests: free loopback ports and a MAVSDK 4 ground station.
+
+Imported by tests/test_sitl*.py (pytest puts tests/ on sys.path). Everything talks to
+127.0.0.1 only: the vehicles send there, MAVSDK listens there (udpin://127.0.0.1:PORT).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import time
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import asynccontextmanager, closing
+from dataclasses import dataclass
+
+import mavsdk
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+_quiet = False
+
+
+def quiet_mavsdk() -> None:
+    """Keep MAVSDK's debug and info lines out of the test output (warnings stay)."""
+    global _quiet
+    if not _quiet:
+        mavsdk.log_subscribe(lambda level, *_: level <= mavsdk.LogLevel.INFO)
+        _quiet = True
+
+
+def free_udp_ports(n: int) -> list[int]:
+    """n distinct UDP ports free on 127.0.0.1 right now (held open until all are found)."""
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            with closing(s):
+                pass
+
+
+@dataclass
+class Link:
+    """One discovered vehicle with the MAVSDK plugins the tests use."""
+
+    system: object
+    telemetry: TelemetryAsync
+    action: ActionAsync
+    offboard: OffboardAsync
+    param: ParamAsync
+    direct: MavlinkDirectAsync
+
+
+async def wait_until(predicate, timeout: float, interval: float = 0.05, what: str = ""):
+    """Await predicate() (an async callable) until truthy; return its value."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = await predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what or predicate}")
+        await asyncio.sleep(interval)
+
+
+@asynccontextmanager
+async def ground_station(ports, system_ids, timeout: float = 10.0):
+    """A MAVSDK ground station listening on `ports`; yields {system id: Link} once every
+    id in `system_ids` is discovered."""
+    quiet_mavsdk()
+    # MAVSDK's asyncio API runs every call in the default executor: give it room for
+    # several vehicles' blocking calls at once.
+    asyncio.get_running_loop().set_default_executor(ThreadPoolExecutor(32))
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as gcs:
+        for port in ports:
+            await gcs.add_any_connection(f"udpin://127.0.0.1:{port}")
+        want = set(system_ids)
+
+        async def found():
+            systems = {await s.get_system_id(): s for s in await gcs.get_systems()}
+            return systems if want <= set(systems) else None
+
+        systems = await wait_until(found, timeout, 0.1, f"systems {sorted(want)}")
+        links = {}
+        for sid in want:
+            s = systems[sid]
+            links[sid] = Link(s, TelemetryAsync(s), ActionAsync(s), OffboardAsync(s),
+                              ParamAsync(s), MavlinkDirectAsync(s))
+        yield links

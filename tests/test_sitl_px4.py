@@ -1,0 +1,88 @@
+"""The PX4 SITL harness, against a stand-in `bin/px4` (PX4 cannot be built here): the
+instances' folders, environment and arguments, the configuration it writes, and the
+clean stop by process id."""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import subprocess
+import sys
+import time
+
+from gcs.cli import main
+from gcs.config import load_config
+from sitl.px4 import px4_build, start_instances, stop_instances
+
+FAKE_PX4 = """#!{python}
+import json, os, signal, sys, time
+keys = ("PX4_SYS_AUTOSTART", "PX4_SIM_MODEL", "PX4_SIMULATOR", "PX4_SIM_SPEED_FACTOR")
+json.dump({{"argv": sys.argv[1:], "cwd": os.getcwd(),
+           "env": {{k: os.environ.get(k) for k in keys}}}}, open("started.json", "w"))
+signal.signal(signal.SIGINT, lambda *_: (open("stopped", "w").write("SIGINT"), sys.exit(0)))
+while True:
+    time.sleep(0.05)
+"""
+
+
+def _fake_build(tmp_path):
+    build = tmp_path / "PX4-Autopilot" / "build" / "px4_sitl_default"
+    (build / "bin").mkdir(parents=True)
+    (build / "etc").mkdir()
+    px4 = build / "bin" / "px4"
+    px4.write_text(FAKE_PX4.format(python=sys.executable))
+    px4.chmod(px4.stat().st_mode | stat.S_IEXEC)
+    return tmp_path / "PX4-Autopilot"
+
+
+def _wait_for(paths, timeout=10.0):
+    deadline = time.monotonic() + timeout
+    while not all(p.exists() for p in paths):
+        assert time.monotonic() < deadline, f"not written: {paths}"
+        time.sleep(0.05)
+
+
+def test_instances_start_in_their_folders_and_stop_by_pid(tmp_path):
+    build = px4_build(str(_fake_build(tmp_path)))
+    work = tmp_path / "work"
+    (work / "instance_1").mkdir(parents=True)
+    (work / "instance_1" / "parameters.bson").write_text("old")
+    procs = start_instances(build, 3, work, fresh=True, speed_factor=2.0)
+    try:
+        _wait_for([work / f"instance_{i}" / "started.json" for i in range(3)])
+        assert not (work / "instance_1" / "parameters.bson").exists()  # --fresh cleared it
+        for i in range(3):
+            info = json.loads((work / f"instance_{i}" / "started.json").read_text())
+            assert info["argv"] == ["-i", str(i), "-d", str(build / "etc")]
+            assert info["cwd"] == str(work / f"instance_{i}")
+            assert info["env"] == {"PX4_SYS_AUTOSTART": "10040", "PX4_SIM_MODEL": "sihsim_quadx",
+                                   "PX4_SIMULATOR": "sihsim", "PX4_SIM_SPEED_FACTOR": "2"}
+        pids = [int(x) for x in (work / "pids").read_text().split()]
+        assert pids == [p.pid for p in procs]
+    finally:
+        stop_instances(procs)
+    assert all(p.poll() is not None for p in procs)
+    assert all((work / f"instance_{i}" / "stopped").read_text() == "SIGINT" for i in range(3))
+
+
+def test_cli_writes_the_configuration_for_fly(tmp_path, capsys):
+    px4_dir = _fake_build(tmp_path)
+    cfg_path = tmp_path / "swarm.toml"
+    rc = main(["px4", "--vehicles", "12", "--px4-dir", str(px4_dir), "--work",
+               str(tmp_path / "w"), "--config-out", str(cfg_path), "--duration", "1"])
+    assert rc == 0 and "all instances stopped" in capsys.readouterr().out
+    cfg = load_config(cfg_path)
+    assert [v.system_id for v in cfg.vehicles] == list(range(1, 13))
+    assert cfg.vehicles[0].url.endswith(":14540") and cfg.vehicles[9].url.endswith(":14549")
+    assert cfg.vehicles[11].url.endswith(":14549")  # instances >= 10 share the last port
+    assert cfg.target.name == "target" and cfg.vehicles[3].origin == (6.0, 0.0, 0.0)
+
+
+def test_missing_px4_says_what_to_do(tmp_path, capsys):
+    env = {k: v for k, v in os.environ.items() if k != "PX4_DIR"}
+    p = subprocess.run([sys.executable, "-m", "gcs.cli", "px4", "--vehicles", "3"], env=env,
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "PX4_DIR is not set" in p.stderr and "swarmcap sitl" in p.stderr
+    assert main(["px4", "--px4-dir", str(tmp_path / "nope")]) == 2
+    assert "make px4_sitl_default" in capsys.readouterr().err
