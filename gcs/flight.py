@@ -342,6 +342,7 @@ class Flight:
             "capture_time_s": self.state.capture_time if self.state.captured else None,
             "min_separation_m": self.state.min_separation,
             "loop_p99_jitter_ms": s["loop_p99_jitter_ms"],
+            "loop_max_jitter_ms": s["loop_max_jitter_ms"],
             "overruns": s["overruns"],
             "vehicles": len(self.links),
             "ticks": s["ticks"],

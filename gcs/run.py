@@ -51,10 +51,15 @@ def sim_layout(pursuers: int, base_port: int = 14540, host: str = "127.0.0.1",
 
 
 async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
-              stop_on_capture: bool = False, log=print) -> dict:
+              stop_on_capture: bool = False, log=print, exclude: tuple[str, ...] = ()) -> dict:
     """The whole flight; returns the summary."""
+    unknown = [x for x in exclude if x not in {v.name for v in cfg.captures}]
+    if unknown:
+        raise RuntimeError(f"--exclude {', '.join(unknown)}: not a capture vehicle of the "
+                           f"configuration ({', '.join(v.name for v in cfg.captures)})")
     mavsdk, links = await connect(cfg)
     flight = Flight(cfg, links, log=log)
+    flight.excluded.update(exclude)
     console = None
     loop = asyncio.get_running_loop()
     task = asyncio.current_task()
@@ -137,6 +142,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None,
                    help="seconds of mission flight before landing (default: until Ctrl-C)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--exclude", action="append", default=[], metavar="NAME",
+                   help="leave a capture vehicle out (it stays on the ground), repeatable")
 
 
 def _report(summary: dict, as_json: bool) -> None:
@@ -160,7 +167,8 @@ def main_sim(args: argparse.Namespace) -> int:
     log = None if args.json else print
     try:
         with SimSwarm(specs):
-            summary = asyncio.run(fly(cfg, args.duration, args.headless, log=log))
+            summary = asyncio.run(fly(cfg, args.duration, args.headless, log=log,
+                                      exclude=tuple(args.exclude)))
     except (OSError, LinkError, RuntimeError) as e:
         print(f"swarmcap sim: {e}", file=sys.stderr)
         return 1
@@ -176,7 +184,8 @@ def main_fly(args: argparse.Namespace) -> int:
         return 2
     log = None if args.json else print
     try:
-        summary = asyncio.run(fly(cfg, args.duration, args.headless, log=log))
+        summary = asyncio.run(fly(cfg, args.duration, args.headless, log=log,
+                                      exclude=tuple(args.exclude)))
     except (LinkError, RuntimeError) as e:
         print(f"swarmcap fly: {e}", file=sys.stderr)
         return 1

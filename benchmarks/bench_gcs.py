@@ -1,0 +1,64 @@
+"""Ground-station loop timing and CPU with simulated vehicles in a separate process.
+
+    .venv/bin/python benchmarks/bench_gcs.py [--n 4 16] [--duration 30]
+
+For each N: N capture + 1 target simulated PX4 vehicles (sitl.SimSwarm) run in a child
+process; this process is the ground station alone (MAVSDK links, the 33 Hz loop, the
+mission step, the watchdog) flying the whole mission (take-off, `--duration` s of
+mission, landing). Prints the loop's period jitter, overruns, telemetry age at control
+time and this process's CPU (the goals: 4 + 1 p99 jitter < 3 ms, no overruns, age < 50 ms;
+16 + 1 jitter < 5 ms).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import subprocess
+import sys
+import time
+
+from gcs.run import fly, sim_layout
+
+
+def serve(n: int, ports: list[int]) -> None:
+    from sitl.swarm import SimSwarm
+
+    _, specs = sim_layout(n, ports=ports)
+    with SimSwarm(specs):
+        print("ready", flush=True)
+        sys.stdin.read()  # until the parent closes it
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, nargs="+", default=[4, 16])
+    ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--serve", type=int, nargs="+", help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.serve:
+        serve(a.serve[0], a.serve[1:])
+        return
+    sys.path.insert(0, "tests")
+    from conftest_sitl import free_udp_ports
+
+    print(f"{'vehicles':>9} {'p99 jitter ms':>13} {'max jitter ms':>13} {'overruns':>8} "
+          f"{'age p99 ms':>10} {'step p99 ms':>11} {'GCS CPU %':>9} {'captured':>8}")
+    for n in a.n:
+        ports = free_udp_ports(n + 1)
+        child = subprocess.Popen([sys.executable, __file__, "--serve", str(n), *map(str, ports)],
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        assert child.stdout.readline().strip() == "ready"
+        cfg, _ = sim_layout(n, ports=ports)
+        cpu0, wall0 = time.process_time(), time.monotonic()
+        s = asyncio.run(fly(cfg, a.duration, headless=True, log=None))
+        cpu = 100 * (time.process_time() - cpu0) / (time.monotonic() - wall0)
+        child.stdin.close()
+        child.wait(timeout=30)
+        print(f"{n:>6} + 1 {s['loop_p99_jitter_ms']:>13.2f} {s['loop_max_jitter_ms']:>13.2f} "
+              f"{s['overruns']:>8} {s['telemetry_age_p99_ms']:>10.1f} {s['compute_p99_ms']:>11.2f} "
+              f"{cpu:>9.1f} {str(s['captured']):>8}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
