@@ -25,18 +25,11 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
 from gcs.config import GcsConfig, VehicleConfig
+from sitl.frames import enu_to_ned, ned_to_enu
 
 
 class LinkError(RuntimeError):
     """Vehicles could not be reached or matched; the message says which."""
-
-
-def enu_to_ned(v: np.ndarray) -> np.ndarray:
-    return np.array([v[1], v[0], -v[2]])
-
-
-def ned_to_enu(v) -> np.ndarray:
-    return np.array([v[1], v[0], -v[2]])
 
 
 class VehicleLink:
