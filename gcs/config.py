@@ -31,12 +31,11 @@ allowed range:
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mission.params import MissionParams, ParamError, merge_dicts
+from mission.params import MissionParams, ParamError, merge_dicts, read_toml
 from mission.params import from_dict as mission_from_dict
 
 ROLES = ("capture", "target")
@@ -184,13 +183,7 @@ def from_dict(data: dict[str, Any]) -> GcsConfig:
 
 def load_config(path: str | Path) -> GcsConfig:
     """Read and validate a configuration file."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    data = read_toml(path, ConfigError)
     try:
         return from_dict(data)
     except ConfigError as e:

@@ -14,14 +14,13 @@ import json
 import math
 import os
 import sys
-import tomllib
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from mission.methods import MAIN, VARIANTS, variant_params
-from mission.params import TARGET_STRATEGIES, ParamError, load_params
+from mission.params import TARGET_STRATEGIES, ParamError, load_params, read_toml
 from mission.sim import SimOptions, run_episode
 
 CHUNK = 25  # episodes per task: large enough to amortise scheduling, small for the bar
@@ -252,8 +251,7 @@ def _plan(args: argparse.Namespace) -> Plan:
     overrides: dict[str, Any] = {}
     if args.config:
         load_params(args.config)  # refuses a bad file, naming the field
-        with open(args.config, "rb") as f:
-            overrides = tomllib.load(f)  # only what the file sets overrides the variants
+        overrides = read_toml(args.config)  # only what it sets overrides the variants
         overrides.pop("method", None)
     if args.gap_tolerance is not None:
         overrides.setdefault("capture", {})["gap_tolerance"] = args.gap_tolerance

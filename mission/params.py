@@ -430,15 +430,22 @@ def from_dict(data: dict[str, Any], base: MissionParams | None = None) -> Missio
     return _build(MissionParams, data, "", base).validate()
 
 
-def load_params(path: str | Path) -> MissionParams:
-    """Parameters from a TOML file (the mission tables of a ground-station config too)."""
+def read_toml(path: str | Path, error: type[Exception] = ParamError) -> dict[str, Any]:
+    """A TOML file's table; `error` says in one line what kept it from being read."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise ParamError(f"{path}: no such file") from None
+        raise error(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise error(f"{path}: cannot be read ({e})") from None
     except tomllib.TOMLDecodeError as e:
-        raise ParamError(f"{path}: not valid TOML ({e})") from None
+        raise error(f"{path}: not valid TOML ({e})") from None
+
+
+def load_params(path: str | Path) -> MissionParams:
+    """Parameters from a TOML file (the mission tables of a ground-station config too)."""
+    data = read_toml(path)
     try:
         return from_dict(data)
     except ParamError as e:
