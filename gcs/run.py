@@ -51,8 +51,10 @@ def sim_layout(pursuers: int, base_port: int = 14540, host: str = "127.0.0.1",
 
 
 async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
-              stop_on_capture: bool = False, log=print, exclude: tuple[str, ...] = ()) -> dict:
-    """The whole flight; returns the summary."""
+              stop_on_capture: bool = False, log=print, exclude: tuple[str, ...] = (),
+              view_host: str = "127.0.0.1", view_port: int = 8080,
+              allow_remote_control: bool = False) -> dict:
+    """The whole flight (with the web view unless headless); returns the summary."""
     unknown = [x for x in exclude if x not in {v.name for v in cfg.captures}]
     if unknown:
         raise RuntimeError(f"--exclude {', '.join(unknown)}: not a capture vehicle of the "
@@ -61,6 +63,16 @@ async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
     flight = Flight(cfg, links, log=log)
     flight.excluded.update(exclude)
     console = None
+    view = None
+    if not headless:
+        from web.view import LiveView
+
+        view = LiveView(flight, host=view_host, port=view_port,
+                        allow_remote_control=allow_remote_control)
+        url = view.start()
+        note = "" if view.controls_enabled else " (controls disabled: --allow-remote-control)"
+        print(f"web view: open {url}{note}", file=sys.stdout if log else sys.stderr,
+              flush=True)
     loop = asyncio.get_running_loop()
     task = asyncio.current_task()
     with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -85,6 +97,9 @@ async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
     finally:
         if not headless and console is not None:
             console()
+        if view is not None:
+            view.stop()
+            print(f"web view: {view.stats()}", file=sys.stderr, flush=True)
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.remove_signal_handler(signal.SIGINT)
         for v in links.values():
@@ -144,6 +159,18 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--exclude", action="append", default=[], metavar="NAME",
                    help="leave a capture vehicle out (it stays on the ground), repeatable")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address the web view binds (default 127.0.0.1; elsewhere its "
+                        "controls are disabled unless --allow-remote-control)")
+    p.add_argument("--port", type=int, default=8080,
+                   help="web view port (default 8080; the next free one if taken)")
+    p.add_argument("--allow-remote-control", action="store_true",
+                   help="enable the web view's controls when bound to a non-loopback host")
+
+
+def _fly_options(args: argparse.Namespace) -> dict:
+    return {"exclude": tuple(args.exclude), "view_host": args.host, "view_port": args.port,
+            "allow_remote_control": args.allow_remote_control}
 
 
 def _report(summary: dict, as_json: bool) -> None:
@@ -168,7 +195,7 @@ def main_sim(args: argparse.Namespace) -> int:
     try:
         with SimSwarm(specs):
             summary = asyncio.run(fly(cfg, args.duration, args.headless, log=log,
-                                      exclude=tuple(args.exclude)))
+                                      **_fly_options(args)))
     except (OSError, LinkError, RuntimeError) as e:
         print(f"swarmcap sim: {e}", file=sys.stderr)
         return 1
@@ -185,7 +212,7 @@ def main_fly(args: argparse.Namespace) -> int:
     log = None if args.json else print
     try:
         summary = asyncio.run(fly(cfg, args.duration, args.headless, log=log,
-                                      exclude=tuple(args.exclude)))
+                                      **_fly_options(args)))
     except (LinkError, RuntimeError) as e:
         print(f"swarmcap fly: {e}", file=sys.stderr)
         return 1

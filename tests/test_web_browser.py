@@ -1,0 +1,151 @@
+"""The live view in a real browser: `swarmcap sim` (not headless) and headless Chromium.
+
+Skipped when Chromium (/usr/bin/chromium, or $SWARMCAP_CHROMIUM) or Playwright is
+missing; .ci/run installs Chromium.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+CHROMIUM = os.environ.get("SWARMCAP_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
+if not Path(CHROMIUM).exists():
+    # .ci/run installs Chromium, so in CI its absence is a failure, not a skip.
+    if os.environ.get("CI"):
+        raise RuntimeError(f"no Chromium at {CHROMIUM}: .ci/run should have installed it")
+    pytest.skip(f"no Chromium at {CHROMIUM} (apt-get install chromium)", allow_module_level=True)
+from playwright import sync_api as playwright  # noqa: E402 (after the Chromium check)
+
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+SWARMCAP = Path(sys.executable).with_name("swarmcap")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Sim:
+    """`swarmcap sim` in a subprocess; `url` once it printed the web view's address."""
+
+    def __init__(self, tmp: Path, *args: str) -> None:
+        self.log = tmp / "sim.log"
+        self.proc = subprocess.Popen(
+            [str(SWARMCAP), "sim", "--duration", "300", "--port", str(free_port()), *args],
+            stdout=self.log.open("w"), stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            m = re.search(r"web view: open (http://\S+)", self.log.read_text())
+            if m:
+                self.url = m.group(1)
+                return
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.2)
+        self.close()
+        pytest.fail(f"no web view address from swarmcap sim:\n{self.log.read_text()}")
+
+    def close(self, timeout: float = 40.0) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)  # lands every vehicle, then exits
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+@pytest.fixture
+def browser():
+    with playwright.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        yield b
+        b.close()
+
+
+def _wait_for(page, predicate, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        page.wait_for_timeout(200)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _modes(page) -> dict[str, str]:
+    rows = page.locator("tr[data-vehicle]")
+    return {rows.nth(i).get_attribute("data-vehicle"): rows.nth(i).locator(".mode").inner_text()
+            for i in range(rows.count())}
+
+
+def test_live_view_in_browser(tmp_path, browser):
+    sim = Sim(tmp_path)
+    try:
+        page = browser.new_page(viewport={"width": 1400, "height": 850})
+        page.goto(sim.url)
+        page.locator("canvas").first.wait_for(state="visible", timeout=20_000)
+        # every vehicle has its row
+        _wait_for(page, lambda: page.locator("tr[data-vehicle]").count() == 5, 20, "rows")
+        assert set(_modes(page)) == {"c1", "c2", "c3", "c4", "target"}
+        # the mission flies: wait until the ring is in view (approach or later)
+        _wait_for(page, lambda: re.search(r"approach|pipeline|captured",
+                                          page.locator(".mission").inner_text() or "") is not None,
+                  40, "the capture phase")
+        page.wait_for_timeout(1500)
+        shot = tmp_path / "live_view.png"
+        page.screenshot(path=str(shot))
+        canvas = page.locator("canvas").first.screenshot()
+        from io import BytesIO
+
+        from PIL import Image
+
+        px = np.asarray(Image.open(BytesIO(canvas)).convert("RGB"), float)
+        assert px.std() > 5.0, "the 3D canvas looks blank"
+        assert len(np.unique(px.reshape(-1, 3), axis=0)) > 50
+        # hold all: every vehicle reports PX4's Hold mode
+        page.get_by_role("button", name="hold all").click()
+        _wait_for(page, lambda: set(_modes(page).values()) == {"HOLD"}, 15,
+                  f"every vehicle in HOLD, have {_modes(page)}")
+        assert "holding" in page.locator(".flight-mode").inner_text()
+        page.screenshot(path=str(tmp_path / "live_view_hold.png"))
+        # a refused parameter shows the validation error
+        box = page.get_by_label("r_x", exact=True)
+        box.fill("9")
+        box.press("Enter")
+        _wait_for(page, lambda: page.locator(".param-error").count() > 0, 10, "param error")
+        assert "r_x" in page.locator(".param-error").inner_text()
+        out = os.environ.get("SWARMCAP_SCREENSHOT_DIR")
+        if out:
+            shutil.copy(shot, Path(out) / shot.name)
+    finally:
+        sim.close()
+
+
+def test_remote_bind_disables_controls(tmp_path, browser):
+    sim = Sim(tmp_path, "--host", "0.0.0.0", "--pursuers", "1")
+    try:
+        assert sim.url.startswith("http://127.0.0.1:")
+        page = browser.new_page()
+        page.goto(sim.url)
+        page.locator("canvas").first.wait_for(state="visible", timeout=20_000)
+        _wait_for(page, lambda: page.locator("tr[data-vehicle]").count() == 2, 20, "rows")
+        for name in ("hold all", "resume", "land all", "return all", "kill all"):
+            button = page.get_by_role("button", name=name)
+            assert button.is_disabled(), name
+        assert page.get_by_label("v_e", exact=True).is_disabled()
+        assert "Controls disabled" in page.content()
+    finally:
+        sim.close()

@@ -1,0 +1,401 @@
+"""The live 3D web view and operator panel of a flight (viser).
+
+`LiveView(flight, host, port).start()` serves the page; an asyncio task of its own, in the
+flight's event loop but outside the 33 Hz tick, redraws it at `rate` Hz from
+`flight.state` and the links, each redraw inside one `server.atomic()` block so a client
+applies it as one frame. Only what changed is sent (vehicle poses, trails, the ring's
+centre and points; the panel when its text changed; the plot at 2 Hz).
+
+viser runs the GUI callbacks on its own threads: operator commands go to the flight's
+event loop with `asyncio.run_coroutine_threadsafe`, new mission parameters with
+`call_soon_threadsafe` (applied at the next tick). Bound to anything but the loopback
+address the controls are disabled unless `allow_remote_control`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import html
+import math
+import time
+
+import numpy as np
+import viser
+from mavsdk.plugins.telemetry import FlightMode
+
+from mission.capture import PHASE_NAMES
+from mission.params import ParamError
+from web import scene
+
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+EDITABLE = ("v_e", "k1", "k2", "k3", "k4", "r_l", "r_x")
+COMMANDS = (("hold all", "hold_all"), ("resume", "resume"), ("land all", "land_all"),
+            ("return all", "return_all"))
+
+
+def _hex(c) -> str:
+    return "#" + "".join(f"{int(x):02x}" for x in c)
+
+
+class LiveView:
+    def __init__(self, flight, host: str = "127.0.0.1", port: int = 8080,
+                 allow_remote_control: bool = False, rate: float = 10.0,
+                 trail_seconds: float = 5.0, plot_seconds: float = 60.0) -> None:
+        self.flight = flight
+        self.host, self.port = host, port
+        self.controls_enabled = host in LOOPBACK or allow_remote_control
+        self.rate = rate
+        self.server: viser.ViserServer | None = None
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self._task: asyncio.Task | None = None
+        self.update_ms: list[float] = []  # duration of each redraw
+        self._links = list(flight.captures) + [flight.target]
+        n_trail = max(2, int(trail_seconds * rate))
+        self._trails = {v.name: collections.deque(maxlen=n_trail) for v in self._links}
+        n_plot = max(2, int(plot_seconds * 2))
+        self._plot_t = collections.deque(maxlen=n_plot)
+        self._plot_d = collections.deque(maxlen=n_plot)
+        self._last_plot = -math.inf
+        self._colours: dict[str, tuple] = {}
+        self._labels: dict[str, str] = {}
+        self._html: dict[str, str] = {}
+        self._ring: tuple[float, float] | None = None
+        self._note = ""
+
+    # -- life cycle ------------------------------------------------------------------------
+
+    @property
+    def url(self) -> str:
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "::", "") else self.host
+        return f"http://{host}:{self.server.get_port() if self.server else self.port}"
+
+    def start(self) -> str:
+        """Serve the page and start redrawing (call from inside the flight's event loop);
+        returns the address to open."""
+        self.loop = asyncio.get_running_loop()
+        self.server = viser.ViserServer(host=self.host, port=self.port, label="swarmcap",
+                                        verbose=False)
+        self._build_scene()
+        self._build_panel()
+        self._task = self.loop.create_task(self._run(), name="swarmcap-view")
+        return self.url
+
+    async def _run(self) -> None:
+        period = 1.0 / self.rate
+        nxt = time.monotonic()
+        while True:
+            try:
+                self.update()
+            except Exception as e:  # noqa: BLE001 (the view must never stop the flight)
+                self._note = f"view error: {e}"
+            nxt += period
+            now = time.monotonic()
+            if nxt < now:
+                nxt = now
+            await asyncio.sleep(self._after_tick(nxt) - now)
+
+    def _after_tick(self, when: float) -> float:
+        """`when`, moved to just after a control tick when a redraw starting then could
+        still run into the next tick (so the tick is not delayed by it)."""
+        sched = getattr(self.flight, "_schedule", None)
+        if sched is None:
+            return when
+        period = self.flight.cfg.mission.dt
+        budget = 2.0 * (float(np.median(self.update_ms[-50:])) if self.update_ms else 3.0) / 1e3
+        phase = (when - sched.last_tick) % period  # s since the tick before `when`
+        if phase + budget > period:  # would overlap the next tick: start right after it
+            return when + (period - phase) + 0.001
+        return when
+
+    def stop(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            self._task = None
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+
+    def stats(self) -> dict[str, float]:
+        u = np.array(self.update_ms or [0.0])
+        return {"view_updates": len(self.update_ms), "view_update_p50_ms": float(np.median(u)),
+                "view_update_p99_ms": float(np.percentile(u, 99)),
+                "view_update_max_ms": float(u.max())}
+
+    # -- scene -----------------------------------------------------------------------------
+
+    def _build_scene(self) -> None:
+        sc = self.server.scene
+        sc.set_up_direction("+z")
+        lo = np.asarray(self.flight.cfg.safety.geofence_lo, float)
+        hi = np.asarray(self.flight.cfg.safety.geofence_hi, float)
+        size = hi - lo
+        mid = (lo + hi) / 2
+        self.server.initial_camera.position = (mid[0] - 0.2 * size[0], mid[1] - 0.75 * size[1],
+                                               hi[2] + 0.25 * max(size[0], size[1]))
+        self.server.initial_camera.look_at = (mid[0] + 0.15 * size[0], mid[1], 2.0)
+        sc.add_grid("/ground", width=float(size[0]), height=float(size[1]), plane="xy",
+                    cell_size=1.0, section_size=5.0, position=(mid[0], mid[1], 0.0))
+        sc.add_line_segments("/geofence", scene.box_edges(lo, hi), (200, 60, 60),
+                             thickness=2.0, thickness_units="screen")
+        verts, faces = scene.quadrotor()
+        self._frames, self._bodies, self._labelh = {}, {}, {}
+        for v in self._links:
+            colour = scene.TARGET_COLOUR if v is self.flight.target else scene.IDLE_COLOUR
+            self._frames[v.name] = sc.add_frame(f"/vehicles/{v.name}", show_axes=False,
+                                                visible=False)
+            self._bodies[v.name] = sc.add_mesh_simple(f"/vehicles/{v.name}/body", verts, faces,
+                                                      color=colour, flat_shading=True,
+                                                      scale=2.0)
+            self._labelh[v.name] = sc.add_label(f"/vehicles/{v.name}/label", v.name,
+                                                position=(0.0, 0.0, 0.35))
+            self._colours[v.name] = colour
+        empty = np.zeros((0, 2, 3))
+        self._trail_h = sc.add_line_segments("/trails", empty, (0, 0, 0), thickness=2.0,
+                                             thickness_units="screen")
+        self._assign_h = sc.add_line_segments("/assigned", empty, (40, 40, 40), thickness=1.5,
+                                              thickness_units="screen")
+        self._pipe = sc.add_frame("/pipeline", show_axes=False, visible=False)
+        self._points_h = sc.add_point_cloud("/capture_points", np.zeros((0, 3)),
+                                            (20, 20, 200), point_size=0.12,
+                                            point_shape="diamond")
+        self._pred_h = sc.add_point_cloud("/predicted", np.zeros((0, 3)), (255, 0, 200),
+                                          point_size=0.15, point_shape="circle")
+        self._set_ring(*self._radii())
+
+    def _radii(self) -> tuple[float, float]:
+        p = self.flight.mission.params.pipeline
+        return float(p.r_l), float(p.r_x)
+
+    def _set_ring(self, r_l: float, r_x: float) -> None:
+        """(Re)make the torus and its centreline for new radii, under /pipeline."""
+        sc = self.server.scene
+        verts, faces = scene.torus(r_l, r_x)
+        sc.add_mesh_simple("/pipeline/torus", verts, faces, color=(60, 160, 255), opacity=0.25,
+                           side="double", cast_shadow=False, receive_shadow=False)
+        sc.add_line_segments("/pipeline/centreline", scene.circle(r_l), (20, 90, 200),
+                             thickness=2.0, thickness_units="screen")
+        self._ring = (r_l, r_x)
+
+    # -- panel -----------------------------------------------------------------------------
+
+    def _build_panel(self) -> None:
+        gui = self.server.gui
+        gui.configure_theme(control_width="large")
+        with gui.add_folder("Mission"):
+            self._mission_h = gui.add_html("")
+        with gui.add_folder("Vehicles"):
+            self._vehicles_h = gui.add_html("")
+        with gui.add_folder("Controls"):
+            if self.controls_enabled:
+                gui.add_markdown("*start*: the mission starts by itself after the pre-flight "
+                                 "checks and take-off; *resume* restarts offboard after a hold.")
+            else:
+                gui.add_markdown(f"**Controls disabled**: the view is bound to `{self.host}`; "
+                                 "restart with `--allow-remote-control` to allow them.")
+            self._buttons = []
+            for label, method in COMMANDS:
+                b = gui.add_button(label, disabled=not self.controls_enabled)
+                b.on_click(lambda _e, m=method, lab=label: self._command(m, lab))
+                self._buttons.append(b)
+            kill = gui.add_button("kill all", color="red", disabled=not self.controls_enabled)
+            kill.on_click(self._ask_kill)
+            self._buttons.append(kill)
+            self._status_h = gui.add_html("")
+        with gui.add_folder("Parameters"):
+            p = self.flight.mission.params.pipeline
+            self._inputs = {}
+            for name in EDITABLE:
+                h = gui.add_number(name, float(getattr(p, name)), step=0.05,
+                                   disabled=not self.controls_enabled)
+                h.on_update(lambda _e, k=name: self._param(k))
+                self._inputs[name] = h
+            self._param_h = gui.add_html("")
+        with gui.add_folder("Distance to target"):
+            n = len(self.flight.captures)
+            series = [{"label": "t (s)"}]
+            for v in self.flight.captures:
+                series.append({"label": v.name, "stroke": "#1e8cff", "width": 1.5})
+            series += [{"label": "r_l - r_x", "stroke": "#14b43c", "width": 1},
+                       {"label": "r_l + r_x", "stroke": "#14b43c", "width": 1}]
+            palette = ("#1e8cff", "#ff8c00", "#9b30ff", "#00a0a0", "#c04040", "#808000")
+            for i in range(n):
+                series[1 + i]["stroke"] = palette[i % len(palette)]
+            z = np.zeros(2)
+            self._plot_h = gui.add_uplot(
+                tuple([np.array([0.0, 1.0])] + [z] * (n + 2)), tuple(series),
+                bands=({"series": (n + 2, n + 1), "fill": "rgba(20,180,60,0.15)"},),
+                scales={"x": {"time": False}}, aspect=1.4)
+
+    def _set_html(self, key: str, handle, content: str) -> None:
+        if self._html.get(key) != content:
+            self._html[key] = content
+            handle.content = content
+
+    def _command(self, method: str, label: str) -> None:
+        if not self.controls_enabled:
+            return
+        fut = asyncio.run_coroutine_threadsafe(getattr(self.flight, method)(), self.loop)
+        self._note = f"sent: {label}"
+        fut.add_done_callback(lambda f: setattr(
+            self, "_note", f"{label}: {f.exception()}" if f.exception() else f"done: {label}"))
+
+    def _ask_kill(self, event) -> None:
+        if not self.controls_enabled or event.client is None:
+            return
+        with event.client.gui.add_modal("Kill all?") as modal:
+            event.client.gui.add_markdown("Motors stop on **every** vehicle and they **fall**.")
+            yes = event.client.gui.add_button("KILL ALL: confirm", color="red")
+            no = event.client.gui.add_button("cancel")
+
+        def confirm(_e) -> None:
+            modal.close()
+            fut = asyncio.run_coroutine_threadsafe(self.flight.kill_all(confirm=True), self.loop)
+            self._note = "sent: KILL ALL"
+            del fut
+
+        yes.on_click(confirm)
+        no.on_click(lambda _e: modal.close())
+
+    def _param(self, name: str) -> None:
+        if not self.controls_enabled:
+            return
+        value = float(self._inputs[name].value)
+        try:
+            params = self.flight.mission.params.replace(pipeline={name: value})
+        except ParamError as e:
+            self._param_msg = f'<p style="color:#c00" class="param-error">refused: ' \
+                              f"{html.escape(str(e))}</p>"
+        else:
+            self.loop.call_soon_threadsafe(self.flight.mission.set_params, params)
+            self._param_msg = f'<p class="param-ok">{name} = {value:g}: applied</p>'
+        self._set_html("param", self._param_h, self._param_msg)
+
+    # -- one redraw ------------------------------------------------------------------------
+
+    def update(self, state=None) -> None:
+        """Redraw from `state` (default: the flight's) and the links, as one frame."""
+        t0 = time.perf_counter()
+        s = self.flight.state if state is None else state
+        with self.server.atomic():
+            self._update_scene(s)
+            self._update_panel(s)
+        self.update_ms.append(1e3 * (time.perf_counter() - t0))
+        if len(self.update_ms) > 100_000:
+            del self.update_ms[:50_000]
+
+    def _phase_of(self, s, i: int) -> int | None:
+        return None if s.out is None else int(s.out.phase[i])
+
+    def _update_scene(self, s) -> None:
+        segs, cols = [], []
+        for i, v in enumerate(self._links):
+            p = v.position
+            ok = bool(np.isfinite(p).all())
+            frame = self._frames[v.name]
+            if ok != frame.visible:
+                frame.visible = ok
+            if not ok:
+                continue
+            frame.position = p
+            self._bodies[v.name].wxyz = scene.attitude_enu(v.attitude)
+            is_target = v is self.flight.target
+            ph = None if is_target else self._phase_of(s, i)
+            colour = (scene.TARGET_COLOUR if is_target else
+                      scene.IDLE_COLOUR if ph is None else scene.PHASE_COLOURS[ph])
+            if colour != self._colours[v.name]:
+                self._colours[v.name] = colour
+                self._bodies[v.name].color = colour
+            text = v.name if ph is None else f"{v.name} {PHASE_NAMES[ph]}"
+            if self._labels.get(v.name) != text:
+                self._labels[v.name] = text
+                self._labelh[v.name].text = text
+            trail = self._trails[v.name]
+            trail.append(p.copy())
+            sg, cl = scene.trail_segments(np.array(trail), colour)
+            segs.append(sg)
+            cols.append(cl)
+        if segs:
+            self._trail_h.points = np.concatenate(segs).astype(np.float32)
+            self._trail_h.colors = np.concatenate(cols)
+        out = s.out
+        if out is None:
+            return
+        radii = self._radii()
+        if radii != self._ring:
+            self._set_ring(*radii)
+        if not self._pipe.visible:
+            self._pipe.visible = True
+        self._pipe.position = out.centre
+        active = s.active if s.active is not None else np.ones(len(out.phase), bool)
+        k = int(active.sum())
+        pts = scene.capture_points(out.centre, radii[0], k, out.ring_angle)
+        self._points_h.points = pts.astype(np.float32)
+        pred = out.predicted[active & np.isfinite(out.predicted).all(1)]
+        self._pred_h.points = pred.astype(np.float32)
+        lines = []
+        for i, a in enumerate(out.assigned):
+            if active[i] and 0 <= a < k:
+                lines.append((s.positions[i], pts[a]))
+        self._assign_h.points = (np.array(lines, np.float32) if lines
+                                 else np.zeros((0, 2, 3), np.float32))
+
+    def _update_panel(self, s) -> None:
+        f = self.flight
+        rows = []
+        tgt = f.target.position
+        for i, v in enumerate(self._links):
+            ph = None if v is f.target else self._phase_of(s, i)
+            d = "" if v is f.target else f"{np.linalg.norm(v.position - tgt):.1f}"
+            try:
+                mode = FlightMode(v.flight_mode).name
+            except ValueError:
+                mode = str(v.flight_mode)
+            age = v.age()
+            phase = "target" if v is f.target else PHASE_NAMES[ph] if ph is not None else "-"
+            rows.append(
+                f'<tr data-vehicle="{v.name}"><td>{v.name}</td>'
+                f'<td>{"yes" if v.connected() else "NO"}</td>'
+                f'<td class="mode">{mode}</td><td>{"armed" if v.armed else "disarmed"}</td>'
+                f'<td>{v.battery:.0%}</td><td>{age:.2f}</td><td>{d}</td>'
+                f"<td>{phase}</td></tr>"
+                if math.isfinite(age) else
+                f'<tr data-vehicle="{v.name}"><td>{v.name}</td><td>NO</td>'
+                f'<td class="mode">{mode}</td>' + "<td>-</td>" * 5 + "</tr>")
+        table = ('<table style="font-size:0.8em;width:100%" class="vehicles"><tr><th>name</th>'
+                 "<th>link</th><th>mode</th><th>arm</th><th>batt</th><th>age s</th>"
+                 "<th>d tgt m</th><th>phase</th></tr>" + "".join(rows) + "</table>")
+        self._set_html("vehicles", self._vehicles_h, table)
+        if s.out is None:
+            phases = "waiting for the first tick (pre-flight, take-off)"
+        else:
+            phases = " ".join(
+                f'<span style="color:{_hex(scene.PHASE_COLOURS[int(p)])}">{c.name}: '
+                f"{PHASE_NAMES[int(p)]}</span>" for c, p in zip(f.captures, s.out.phase,
+                                                                strict=True))
+        cap = (f"<b>captured</b> at {s.capture_time:.1f} s" if s.captured else "not captured")
+        mission = (f'<div class="mission"><p>mode <b class="flight-mode">{f.mode}</b> &middot; '
+                   f"t = {s.t:.1f} s &middot; {cap}</p><p>{phases}</p></div>")
+        self._set_html("mission", self._mission_h, mission)
+        last = "<br>".join(html.escape(f"{e.t:.1f} {e.kind}: {e.text}")
+                           for e in s.events[-4:])
+        self._set_html("status", self._status_h,
+                       f'<p class="note">{html.escape(self._note)}</p>'
+                       f'<p style="font-size:0.75em">{last}</p>')
+        now = time.monotonic()
+        if s.out is not None and now - self._last_plot >= 0.5:
+            self._last_plot = now
+            self._plot_t.append(s.t)
+            self._plot_d.append(np.linalg.norm(s.positions - s.target, axis=1))
+            r_l, r_x = self._radii()
+            t = np.array(self._plot_t)
+            d = np.array(self._plot_d)
+            self._plot_h.data = tuple([t] + [d[:, i] for i in range(d.shape[1])]
+                                      + [np.full(len(t), r_l - r_x), np.full(len(t), r_l + r_x)])
+
+
+def start_view(flight, host: str = "127.0.0.1", port: int = 8080,
+               allow_remote_control: bool = False) -> LiveView:
+    view = LiveView(flight, host, port, allow_remote_control)
+    view.start()
+    return view
