@@ -79,6 +79,7 @@ class Flight:
         self._wp = waypoint_array(cfg.mission.target)
         self._tstate = np.array([cfg.mission.target.heading, 0.0])
         self._tcmd = np.zeros(3)
+        self._go = asyncio.Event()
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -280,6 +281,15 @@ class Flight:
         self._watchdog.start()
 
     # -- operator commands ---------------------------------------------------------------------
+
+    async def start(self) -> None:
+        """The operator's go: take-off may begin (see `wait_start`)."""
+        if not self._go.is_set():
+            self.event("operator", "start")
+        self._go.set()
+
+    async def wait_start(self) -> None:
+        await self._go.wait()
 
     async def hold_all(self) -> None:
         self.mode = "holding"

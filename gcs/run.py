@@ -53,8 +53,9 @@ def sim_layout(pursuers: int, base_port: int = 14540, host: str = "127.0.0.1",
 async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
               stop_on_capture: bool = False, log=print, exclude: tuple[str, ...] = (),
               view_host: str = "127.0.0.1", view_port: int = 8080,
-              allow_remote_control: bool = False) -> dict:
-    """The whole flight (with the web view unless headless); returns the summary."""
+              allow_remote_control: bool = False, wait_start: bool = False) -> dict:
+    """The whole flight (with the web view unless headless); returns the summary. With
+    wait_start (and a view), take-off waits for the operator's start."""
     unknown = [x for x in exclude if x not in {v.name for v in cfg.captures}]
     if unknown:
         raise RuntimeError(f"--exclude {', '.join(unknown)}: not a capture vehicle of the "
@@ -82,9 +83,14 @@ async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
         if problems:
             table = "\n".join(f"  {name:<12} {what}" for name, what in problems)
             raise RuntimeError(f"pre-flight checks failed:\n{table}")
+        console = None if headless else _operator_console(flight, loop)
+        if wait_start and not headless:
+            flight.event("operator", "pre-flight passed: start in the web view, or type s")
+            await flight.wait_start()
+        else:
+            await flight.start()
         await flight.takeoff()
         await flight.start_offboard()
-        console = None if headless else _operator_console(flight, loop)
         await flight.control(duration, stop_on_capture=stop_on_capture,
                              status_every=0.0 if headless else 2.0)
         if flight.mode == "returning":
@@ -108,7 +114,7 @@ async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
     return flight.summary()
 
 
-HELP = ("operator: h = hold all, r = resume, l = land all, t = return all, "
+HELP = ("operator: s = start, h = hold all, r = resume, l = land all, t = return all, "
         "k = kill all (asks to confirm), Ctrl-C = land all and exit")
 
 
@@ -128,8 +134,8 @@ def _operator_console(flight: Flight, loop: asyncio.AbstractEventLoop):
             else:
                 print("kill cancelled")
             return
-        actions = {"h": flight.hold_all, "r": flight.resume, "l": flight.land_all,
-                   "t": flight.return_all}
+        actions = {"s": flight.start, "h": flight.hold_all, "r": flight.resume,
+                   "l": flight.land_all, "t": flight.return_all}
         if word in actions:
             loop.create_task(actions[word]())
         elif word == "k":
@@ -212,7 +218,7 @@ def main_fly(args: argparse.Namespace) -> int:
     log = None if args.json else print
     try:
         summary = asyncio.run(fly(cfg, args.duration, args.headless, log=log,
-                                      **_fly_options(args)))
+                                      **_fly_options(args), wait_start=True))
     except (LinkError, RuntimeError) as e:
         print(f"swarmcap fly: {e}", file=sys.stderr)
         return 1

@@ -28,6 +28,12 @@ async def _airborne(cfg):
     gcs, links = await connect(cfg)
     flight = Flight(cfg, links, log=None)
     assert await flight.wait_preflight() == []
+    # Take-off waits for the operator's start (swarmcap fly with a view).
+    go = asyncio.create_task(flight.wait_start())
+    await asyncio.sleep(0.2)
+    assert not go.done() and not any(v.armed for v in links.values())
+    await flight.start()
+    await asyncio.wait_for(go, 1.0)
     await flight.takeoff()
     await flight.start_offboard()
     return gcs, links, flight

@@ -30,8 +30,8 @@ from web import scene
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 EDITABLE = ("v_e", "k1", "k2", "k3", "k4", "r_l", "r_x")
-COMMANDS = (("hold all", "hold_all"), ("resume", "resume"), ("land all", "land_all"),
-            ("return all", "return_all"))
+COMMANDS = (("start", "start"), ("hold all", "hold_all"), ("resume", "resume"),
+            ("land all", "land_all"), ("return all", "return_all"))
 
 
 def _hex(c) -> str:
@@ -188,8 +188,8 @@ class LiveView:
             self._vehicles_h = gui.add_html("")
         with gui.add_folder("Controls"):
             if self.controls_enabled:
-                gui.add_markdown("*start*: the mission starts by itself after the pre-flight "
-                                 "checks and take-off; *resume* restarts offboard after a hold.")
+                gui.add_markdown("*start*: take-off once the pre-flight checks pass (`swarmcap "
+                                 "sim` starts by itself); *resume*: offboard again after a hold.")
             else:
                 gui.add_markdown(f"**Controls disabled**: the view is bound to `{self.host}`; "
                                  "restart with `--allow-remote-control` to allow them.")
