@@ -262,20 +262,34 @@ class Flight:
         self._stop_watchdog.clear()
         timeout = self.cfg.safety.watchdog_timeout
 
+        def hold(v: VehicleLink, tries: dict[str, float]) -> None:
+            tries[v.name] = time.monotonic()
+            try:
+                v.hold_now()
+            except Exception as e:  # noqa: BLE001 (keep holding the others)
+                self.event("safety", f"{v.name}: hold failed ({e}); retrying")
+
         def watch() -> None:
+            tries: dict[str, float] = {}  # vehicles the watchdog holds: last attempt
             while not self._stop_watchdog.wait(timeout / 4):
                 sched = self._schedule
-                if sched is None or self.mode != "flying":
+                if sched is None:
                     continue
-                stale = time.monotonic() - sched.last_tick
-                if stale > timeout:
-                    self.mode = "holding"
-                    self.event("safety", f"control loop stalled {stale:.2f} s: watchdog holds all")
+                if self.mode == "flying":
+                    tries.clear()
+                    stale = time.monotonic() - sched.last_tick
+                    if stale > timeout:
+                        self.mode = "holding"
+                        self.event("safety",
+                                   f"control loop stalled {stale:.2f} s: watchdog holds all")
+                        for v in self._flown():
+                            hold(v, tries)
+                elif self.mode == "holding":
+                    # Until each is seen out of offboard: a refused or lost hold is repeated.
                     for v in self._flown():
-                        try:
-                            v.hold_now()
-                        except Exception as e:  # noqa: BLE001 (keep holding the others)
-                            self.event("safety", f"{v.name}: hold failed: {e}")
+                        if (v.name in tries and v.flight_mode == FlightMode.OFFBOARD
+                                and time.monotonic() - tries[v.name] > 1.5):
+                            hold(v, tries)
 
         self._watchdog = threading.Thread(target=watch, name="swarmcap-watchdog", daemon=True)
         self._watchdog.start()

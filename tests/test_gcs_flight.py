@@ -71,9 +71,13 @@ def test_capture_link_loss_watchdog_and_land_all():
             await flight.control(1.5)
             assert flight.mode == "holding"
             assert any("watchdog holds all" in e.text for e in s.events)
-            await asyncio.sleep(1.5)  # PX4 reports the mode in its 1 Hz heartbeat
             flown = [v for v in links.values() if v.name != "c1"]
-            assert all(v.flight_mode == FlightMode.HOLD for v in flown), flight.modes()
+            deadline = time.monotonic() + 8.0  # PX4 reports the mode in its 1 Hz heartbeat
+            while (not all(v.flight_mode == FlightMode.HOLD for v in flown)
+                   and time.monotonic() < deadline):
+                await asyncio.sleep(0.1)
+            assert all(v.flight_mode == FlightMode.HOLD for v in flown), (
+                flight.modes(), [e.text for e in s.events])
             # 4. Land all reaches every vehicle still linked.
             await flight.land_all()
             assert await flight.wait_disarmed(40.0)
