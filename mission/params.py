@@ -72,11 +72,14 @@ class PipelineParams:
     approach_arc: float = math.pi / 3  # largest azimuth step of the approach's via point
     feedforward: bool = True  # add the target velocity estimate (SPEC [fix])
     ring_spacing: float = 0.9  # m of centreline per UAV: r_l grows with N (0: fixed r_l)
+    # Ring phases (approach, pipeline, captured): cmd += k_vel (cmd - v), measured v;
+    # shortens the vehicle's effective velocity lag by 1 + k_vel. 0: off (the paper).
+    k_vel: float = 3.0
 
     def validate(self, prefix: str = "pipeline") -> None:
         for name in ("r_s", "r_a", "r_c", "r_l", "r_x", "v_max", "v_e", "k_approach"):
             _positive(f"{prefix}.{name}", getattr(self, name))
-        for name in ("k1", "k2", "k3", "k4"):
+        for name in ("k1", "k2", "k3", "k4", "k_vel"):
             _nonneg(f"{prefix}.{name}", getattr(self, name))
         _check(self.r_a > self.r_s, f"{prefix}.r_a", self.r_a, f"must be > r_s ({self.r_s})")
         _check(self.r_x < self.r_l, f"{prefix}.r_x", self.r_x, f"must be < r_l ({self.r_l})")
@@ -239,6 +242,7 @@ class KernelParams(NamedTuple):
     k_approach: float
     approach_arc: float
     feedforward: bool
+    k_vel: float
     s1: float
     s2: float
     s3: float
@@ -334,7 +338,7 @@ class MissionParams:
             dt=self.dt, r_s=p.r_s, r_a=p.r_a, r_c=p.r_c, r_l=p.r_l, r_x=p.r_x,
             v_max=p.v_max, v_e=p.v_e, k1=p.k1, k2=p.k2, k3=p.k3, k4=p.k4, alpha=p.alpha,
             spacing=SPACING.index(p.spacing), k_approach=p.k_approach,
-            approach_arc=p.approach_arc, feedforward=bool(p.feedforward),
+            approach_arc=p.approach_arc, feedforward=bool(p.feedforward), k_vel=p.k_vel,
             s1=g.s1, s2=g.s2, s3=g.s3, rp=g.rp, re=g.re, horizon=g.horizon, steps=g.steps,
             solver=SOLVERS.index(g.solver), tol=g.tol, max_iter=int(g.max_iter), lead=g.lead,
             accel_time=g.accel_time, assignment=ASSIGNMENT.index(self.assignment),
@@ -357,7 +361,7 @@ METHOD_PRESETS: dict[str, dict[str, Any]] = {
     "swarmcap": {},
     "paper": {
         "assignment": "greedy",
-        "pipeline": {"spacing": "paper", "ring_spacing": 0.0},
+        "pipeline": {"spacing": "paper", "ring_spacing": 0.0, "k_vel": 0.0},
         "game": {"solver": "iterative", "accel_time": 0.03},
     },
 }

@@ -39,6 +39,7 @@ from mission.pipeline import (
     field_ring_kernel,
     pipeline_kernel,
     pursuit_kernel,
+    sat3,
     wrap_2pi,
 )
 from mission.safety import separation_filter
@@ -190,6 +191,18 @@ def step_kernel(kp, t, pos, vel, active, tpos, tvel, target_known, phase, assign
         if k > 0:
             approach_kernel(kp, pos, active, appr, assigned, k, fstate[F_RING_ANGLE],
                             centre, tvel, cmd)
+
+    # Ring phases: boost the velocity error, cmd += k_vel (cmd - v). The vehicle's
+    # response (PX4: ~0.55 s + 0.19 s lag, 31 % steady deficit) is then ~(1 + k_vel)
+    # times faster and its deficit shrinks to d / (1 + (1 - d) k_vel) (10 % at k_vel 3).
+    # Without it the tube term (2 m/s over 0.35 m) rings against the lag: the radius
+    # swings +-0.35 m and the gaps never settle while the target keeps moving.
+    if kp.k_vel > 0 and kp.ring != RING_FIELD:
+        for i in range(n):
+            if active[i] and (ctrl[i] or appr[i]):
+                for a in range(3):
+                    cmd[i, a] += kp.k_vel * (cmd[i, a] - vel[i, a])
+                sat3(cmd[i], kp.v_max)
 
     # Safety: geofence, then separation with the target as one more obstacle.
     if kp.geofence:

@@ -138,6 +138,10 @@ class ReferenceStep:
         ring = active & ((phase == PIPELINE) | (phase == CAPTURED))
         cmd = np.where(purs[:, None], _sat(vel + a_p * g.accel_time, p.pipeline.v_max), 0.0)
         cmd = cmd + pipeline_numpy(p, pos, active, ring, centre, tvel)
+        k_vel = p.pipeline.k_vel
+        if k_vel > 0 and p.ring == "pipeline":
+            boosted = _sat(cmd + k_vel * (cmd - vel), p.pipeline.v_max)
+            cmd = np.where(ring[:, None], boosted, cmd)
         s = p.safety
         if s.geofence:
             lo = np.asarray(p.arena.lo) + s.fence_margin

@@ -72,3 +72,15 @@ def test_without_the_filter_a_crowded_ring_collides_and_fails_there():
 def test_timeout_is_reported():
     r = run_episode(variant_params("swarmcap"), 4, 1, SimOptions(timeout=1.0))
     assert not r.success and r.fail_reason == "timeout" and abs(r.duration - 1.0) < 0.05
+
+
+@pytest.mark.parametrize("strategy", ["straight", "random"])
+def test_swarmcap_captures_a_target_that_keeps_running(strategy):
+    # Bouncing off its box at full speed: needs the ring's velocity-error boost (k_vel);
+    # without it the tube term rings against PX4's lag and few episodes succeed.
+    p = variant_params("swarmcap", {"target": {"strategy": strategy}})
+    res = [run_episode(p, 4, s) for s in range(8)]
+    assert all(r.success for r in res), [r.fail_reason for r in res]
+    slow = variant_params("swarmcap", {"target": {"strategy": strategy},
+                                       "pipeline": {"k_vel": 0.0}})
+    assert sum(run_episode(slow, 4, s).success for s in range(8)) < 8
