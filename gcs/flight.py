@@ -68,6 +68,7 @@ class Flight:
         self.state = FlightState()
         self.mode = "idle"  # idle, flying, holding, landing, returning, killed
         self.excluded: set[str] = set()
+        self.filtered = 0  # pair corrections of the separation filter, whole flight
         self.log = log
         self._t0 = time.monotonic()
         self._schedule: Schedule | None = None
@@ -207,8 +208,7 @@ class Flight:
         if out.captured and not s.captured:
             s.captured, s.capture_time = True, out.capture_time
             self.event("phase", f"target captured at {out.capture_time:.2f} s")
-        if out.filtered:
-            self.stats_filtered = getattr(self, "stats_filtered", 0) + out.filtered
+        self.filtered += out.filtered
         s.t, s.positions, s.velocities, s.target, s.target_velocity = t, pos, vel, tpos, tvel
         s.out, s.active = out, active
 
@@ -372,7 +372,7 @@ class Flight:
             "ticks": s["ticks"],
             "telemetry_age_p99_ms": s["telemetry_age_p99_ms"],
             "compute_p99_ms": s["compute_p99_ms"],
-            "safety_filter_corrections": getattr(self, "stats_filtered", 0),
+            "safety_filter_corrections": self.filtered,
             "events": [f"{e.t:.2f} {e.kind}: {e.text}" for e in self.state.events],
         }
 
