@@ -74,7 +74,7 @@ class PipelineParams:
     ring_spacing: float = 0.9  # m of centreline per UAV: r_l grows with N (0: fixed r_l)
     # Ring phases (approach, pipeline, captured): cmd += k_vel (cmd - v), measured v;
     # shortens the vehicle's effective velocity lag by 1 + k_vel. 0: off (the paper).
-    k_vel: float = 3.0
+    k_vel: float = 1.5
 
     def validate(self, prefix: str = "pipeline") -> None:
         for name in ("r_s", "r_a", "r_c", "r_l", "r_x", "v_max", "v_e", "k_approach"):

@@ -194,7 +194,7 @@ def step_kernel(kp, t, pos, vel, active, tpos, tvel, target_known, phase, assign
 
     # Ring phases: boost the velocity error, cmd += k_vel (cmd - v). The vehicle's
     # response (PX4: ~0.55 s + 0.19 s lag, 31 % steady deficit) is then ~(1 + k_vel)
-    # times faster and its deficit shrinks to d / (1 + (1 - d) k_vel) (10 % at k_vel 3).
+    # times faster and its deficit shrinks to d / (1 + (1 - d) k_vel) (15 % at k_vel 1.5).
     # Without it the tube term (2 m/s over 0.35 m) rings against the lag: the radius
     # swings +-0.35 m and the gaps never settle while the target keeps moving.
     if kp.k_vel > 0 and kp.ring != RING_FIELD:
