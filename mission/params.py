@@ -321,12 +321,15 @@ class MissionParams:
     def sized_for(self, n: int) -> MissionParams:
         """These parameters for a swarm of n: with `ring_spacing` > 0 the ring's radius
         grows to n * ring_spacing / (2 pi) when that is larger than r_l (so that N UAVs
-        fit outside each other's avoidance band), and r_c by as much."""
+        fit outside each other's avoidance band), r_c by as much, and the velocity-error
+        boost k_vel shrinks by r_l / the new radius (measured: at N = 32 the full boost
+        unsettles the spacing, 0.97 success against 1.00 at a third of it)."""
         p = self.pipeline
         r_l = n * p.ring_spacing / (2 * math.pi)
         if r_l <= p.r_l:
             return self
-        return replace(self, pipeline=replace(p, r_l=r_l, r_c=p.r_c + r_l - p.r_l)).validate()
+        return replace(self, pipeline=replace(p, r_l=r_l, r_c=p.r_c + r_l - p.r_l,
+                                              k_vel=p.k_vel * p.r_l / r_l)).validate()
 
     def replace(self, **changes: Any) -> MissionParams:
         """A copy with `changes` (same keys as the TOML file), validated."""

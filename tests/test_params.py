@@ -105,5 +105,6 @@ def test_ring_grows_with_the_swarm_only_when_asked():
     big = ours.sized_for(32)
     assert big.pipeline.r_l == pytest.approx(32 * 0.9 / (2 * 3.141592653589793))
     assert big.pipeline.r_c - big.pipeline.r_l == pytest.approx(ours.pipeline.r_c - 1.5)
+    assert big.pipeline.k_vel == pytest.approx(ours.pipeline.k_vel * 1.5 / big.pipeline.r_l)
     paper = MissionParams.for_method("paper")
     assert paper.sized_for(32) == paper
