@@ -9,7 +9,13 @@ allowed range:
     url = "udpin://0.0.0.0:14540"   # MAVSDK connection URL
     system_id = 1                   # MAVLink system id (matched on discovery)
     origin = [0.0, 0.0, 0.0]        # world ENU of the vehicle's local NED origin (its EKF
-                                    # origin: for PX4 SITL / our simulated vehicles, the spawn)
+                                    # origin: for PX4 SITL / our simulated vehicles, the spawn),
+                                    # or "home": its home position, placed by [world]
+
+    [world]                         # geodetic reference of the world origin (needed by "home")
+    lat = 47.397742
+    lon = 8.545594
+    alt = 488.0
     target_mode = "fly"             # targets only: "fly" (we fly a strategy) or "observe"
 
     [safety]
@@ -52,7 +58,7 @@ class VehicleConfig:
     role: str
     url: str
     system_id: int
-    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    origin: tuple[float, float, float] | str = (0.0, 0.0, 0.0)  # or "home"
     target_mode: str = "fly"
 
 
@@ -73,6 +79,7 @@ class GcsConfig:
     vehicles: tuple[VehicleConfig, ...]
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     mission: MissionParams = field(default_factory=MissionParams)
+    world: tuple[float, float, float] | None = None  # lat deg, lon deg, alt m of the origin
 
     @property
     def captures(self) -> list[VehicleConfig]:
@@ -121,7 +128,8 @@ def _vehicle(i: int, d: Any) -> VehicleConfig:
         raise _err(f"{p}.url", url, "must be a MAVSDK URL such as udpin://0.0.0.0:14540")
     if not isinstance(sid, int) or isinstance(sid, bool) or not 1 <= sid <= 255:
         raise _err(f"{p}.system_id", sid, "must be an integer in [1, 255]")
-    origin = _vec(f"{p}.origin", d.get("origin", [0.0, 0.0, 0.0]))
+    origin = d.get("origin", [0.0, 0.0, 0.0])
+    origin = "home" if origin == "home" else _vec(f"{p}.origin", origin)
     mode = d.get("target_mode", "fly")
     if mode not in TARGET_MODES:
         raise _err(f"{p}.target_mode", mode, f"must be one of {', '.join(TARGET_MODES)}")
@@ -131,8 +139,8 @@ def _vehicle(i: int, d: Any) -> VehicleConfig:
 def from_dict(data: dict[str, Any]) -> GcsConfig:
     """A configuration from a parsed TOML table; ConfigError names what is wrong."""
     for k in data:
-        if k not in ("vehicle", "safety", "mission"):
-            raise ConfigError(f"{k}: unknown key (allowed: vehicle, safety, mission)")
+        if k not in ("vehicle", "safety", "mission", "world"):
+            raise ConfigError(f"{k}: unknown key (allowed: vehicle, safety, mission, world)")
     raw = data.get("vehicle", [])
     if not isinstance(raw, list) or not raw:
         raise ConfigError("vehicle: at least one [[vehicle]] table is needed")
@@ -178,7 +186,18 @@ def from_dict(data: dict[str, Any]) -> GcsConfig:
         mission = mission_from_dict(m)
     except ParamError as e:
         raise ConfigError(f"mission.{e}") from None
-    return GcsConfig(vehicles, safety, mission)
+    world = data.get("world")
+    if world is not None:
+        if not isinstance(world, dict) or set(world) != {"lat", "lon", "alt"}:
+            raise _err("world", world, "must be a table with lat, lon (deg) and alt (m)")
+        world = (_number("world.lat", world["lat"], -90.0, 90.0),
+                 _number("world.lon", world["lon"], -180.0, 180.0),
+                 _number("world.alt", world["alt"], -500.0, 9000.0))
+    for i, v in enumerate(vehicles):
+        if v.origin == "home" and world is None:
+            raise ConfigError(f"vehicle[{i}].origin = 'home': needs a [world] table (lat, "
+                              "lon, alt of the world origin) to place the home position")
+    return GcsConfig(vehicles, safety, mission, world)
 
 
 def load_config(path: str | Path) -> GcsConfig:

@@ -124,6 +124,8 @@ class Flight:
                 problems.append((link.name, f"battery {link.battery:.0%} below {low:.0%}"))
             if link.age() > 1.0:
                 problems.append((link.name, f"no position for {link.age():.1f} s"))
+            if not np.isfinite(link.origin).all():
+                problems.append((link.name, "origin from home: no home position yet"))
         return problems
 
     async def wait_preflight(self, timeout: float = 20.0) -> list[tuple[str, str]]:

@@ -25,7 +25,7 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
 from gcs.config import GcsConfig, VehicleConfig
-from sitl.frames import enu_to_ned, ned_to_enu
+from sitl.frames import GeoRef, enu_to_ned, ned_to_enu
 
 
 class LinkError(RuntimeError):
@@ -35,11 +35,13 @@ class LinkError(RuntimeError):
 class VehicleLink:
     """One vehicle: the latest telemetry in the world frame, and its commands."""
 
-    def __init__(self, cfg: VehicleConfig, system) -> None:
+    def __init__(self, cfg: VehicleConfig, system, world=None) -> None:
         self.cfg = cfg
         self.name = cfg.name
         self.system = system
-        self.origin = np.array(cfg.origin, float)
+        # origin "home": the home position, placed in the world by the geodetic reference.
+        self._georef = GeoRef(*world) if cfg.origin == "home" else None
+        self.origin = np.full(3, np.nan) if self._georef else np.array(cfg.origin, float)
         self.pos_ned = np.full(3, np.nan)
         self.vel_ned = np.zeros(3)
         self.t_pv = -math.inf  # monotonic arrival of the last position-velocity
@@ -84,6 +86,11 @@ class VehicleLink:
         def quat(q, _):
             self.attitude = np.array([q.w, q.x, q.y, q.z])
 
+        def home(h, _):
+            if self._georef is not None:
+                self.origin = self._georef.to_enu(h.latitude_deg, h.longitude_deg,
+                                                  h.absolute_altitude_m)
+
         t.subscribe_position_velocity_ned(pv)
         t.subscribe_armed(armed)
         t.subscribe_flight_mode(mode)
@@ -91,6 +98,8 @@ class VehicleLink:
         t.subscribe_health(health)
         t.subscribe_in_air(in_air)
         t.subscribe_attitude_quaternion(quat)
+        if self._georef is not None:
+            t.subscribe_home(home)
 
     # -- state in the world frame ---------------------------------------------------------
 
@@ -195,5 +204,5 @@ async def connect(cfg: GcsConfig, timeout: float = 15.0):
         extra = sorted(set(systems) - set(want))
         raise LinkError(f"not found within {timeout:g} s: {names}"
                         + (f"; unexpected system ids seen: {extra}" if extra else ""))
-    links = {want[i].name: VehicleLink(want[i], systems[i]) for i in want}
+    links = {want[i].name: VehicleLink(want[i], systems[i], cfg.world) for i in want}
     return gcs, links

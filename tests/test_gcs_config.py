@@ -71,3 +71,16 @@ def test_fly_refuses_a_bad_config_in_one_line(tmp_path, capsys):
     assert main(["fly", str(f), "--headless"]) == 2
     err = capsys.readouterr().err.strip()
     assert "duplicate" in err and len(err.splitlines()) == 1
+
+
+def test_origin_from_home_needs_the_world_reference(tmp_path):
+    f = tmp_path / "home.toml"
+    f.write_text(GOOD.replace("origin = [-7.0, 0.0, 0.0]", 'origin = "home"'))
+    with pytest.raises(ConfigError, match=r"vehicle\[0\].origin = 'home': needs a \[world\]"):
+        load_config(f)
+    f.write_text(f.read_text() + "\n[world]\nlat = 47.4\nlon = 8.5\nalt = 488.0\n")
+    cfg = load_config(f)
+    assert cfg.captures[0].origin == "home" and cfg.world == (47.4, 8.5, 488.0)
+    f.write_text(f.read_text().replace("lat = 47.4", "lat = 147.4"))
+    with pytest.raises(ConfigError, match="world.lat"):
+        load_config(f)

@@ -166,3 +166,28 @@ def test_missing_vehicle_is_reported_by_name():
     with SimSwarm(specs[:2]):  # the target never starts
         text = asyncio.run(go())
     assert "target (system id 3" in text and "not found" in text
+
+
+def test_origin_from_home_position_places_each_vehicle():
+    import dataclasses
+
+    from sitl.frames import GeoRef
+
+    cfg, specs = sim_layout(2, ports=free_udp_ports(3))
+    g = GeoRef()
+    cfg = dataclasses.replace(
+        cfg, world=(g.lat_deg, g.lon_deg, g.alt_m),
+        vehicles=tuple(dataclasses.replace(v, origin="home") for v in cfg.vehicles))
+
+    async def go():
+        gcs, links = await connect(cfg)
+        try:
+            flight = Flight(cfg, links, log=None)
+            assert await flight.wait_preflight() == []
+            for spec, v in zip(specs, cfg.vehicles, strict=True):
+                assert np.linalg.norm(links[v.name].position - np.array(spec.spawn)) < 0.1
+        finally:
+            _close(gcs, links)
+
+    with SimSwarm(specs, g):
+        asyncio.run(go())
