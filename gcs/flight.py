@@ -307,27 +307,25 @@ class Flight:
     async def wait_start(self) -> None:
         await self._go.wait()
 
-    async def hold_all(self) -> None:
-        self.mode = "holding"
-        self.event("operator", "hold all")
-        await asyncio.gather(*(_retry(v.action.hold) for v in self._flown()),
+    async def _all(self, mode: str, text: str, action: str) -> None:
+        """One operator command to every vehicle we fly, retried, failures not blocking."""
+        self.mode = mode
+        self.event("operator", text)
+        await asyncio.gather(*(_retry(getattr(v.action, action)) for v in self._flown()),
                              return_exceptions=True)
+
+    async def hold_all(self) -> None:
+        await self._all("holding", "hold all", "hold")
 
     async def resume(self) -> None:
         self.event("operator", "resume")
         await self.start_offboard()
 
     async def land_all(self) -> None:
-        self.mode = "landing"
-        self.event("operator", "land all")
-        await asyncio.gather(*(_retry(v.action.land) for v in self._flown()),
-                             return_exceptions=True)
+        await self._all("landing", "land all", "land")
 
     async def return_all(self) -> None:
-        self.mode = "returning"
-        self.event("operator", "return all")
-        await asyncio.gather(*(_retry(v.action.return_to_launch) for v in self._flown()),
-                             return_exceptions=True)
+        await self._all("returning", "return all", "return_to_launch")
 
     async def kill_all(self, confirm: bool = False) -> None:
         """Motors off on every vehicle: they fall. Refused without confirm=True."""

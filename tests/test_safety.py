@@ -22,6 +22,18 @@ R_MIN, A_MAX, V_MAX, DT = 0.3, 6.0, 5.0, 0.03
 
 # Not cached: numba's cache does not notice when the kernels it calls change.
 @njit
+def _aim(p, goals, chase, active, icmd, cmd):
+    """Full-speed commands at each vehicle's goal or chased vehicle (inactive: icmd)."""
+    for i in range(p.shape[0]):
+        if active[i]:
+            g = p[chase[i]] if chase[i] >= 0 else goals[i]
+            w = g - p[i]
+            cmd[i] = w * (V_MAX / max(np.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2), 1e-9))
+        else:
+            cmd[i] = icmd[i]
+
+
+@njit
 def _simulate(p0, goals, chase, active, icmd, steps, tau_v, delay, a_max, tau_f, a_f, gain, t_s):
     """Closed loop: commands at v_max aimed at goals / at vehicle chase[i], through the
     filter, flown by vdot = sat((gain u + w - v_f) / tau_v, a_max) + a slow part w
@@ -48,13 +60,7 @@ def _simulate(p0, goals, chase, active, icmd, steps, tau_v, delay, a_max, tau_f,
     umax = 0.0
     resid = 0
     for _ in range(steps):
-        for i in range(n):
-            if active[i]:
-                g = p[chase[i]] if chase[i] >= 0 else goals[i]
-                w = g - p[i]
-                cmd[i] = w * (V_MAX / max(np.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2), 1e-9))
-            else:
-                cmd[i] = icmd[i]
+        _aim(p, goals, chase, active, icmd, cmd)
         predict_state(p, v, buf[1:], tau_f, a_f, DT, pp, pv)
         separation_filter(pp, pv, cmd, active, R_MIN, a_f, V_MAX, tau_f, out, DT, MARGIN)
         resid += constraint_violations(pp, pv, out, active, R_MIN, a_f, tau_f, 1e-6, DT, MARGIN)
@@ -191,13 +197,7 @@ def test_fitted_px4_vehicle_model():
         wind = np.zeros((n, 3))
         dmin = 1e9
         for _ in range(steps):
-            for i in range(n):
-                if active[i]:
-                    g = p[chase[i]] if chase[i] >= 0 else goals[i]
-                    w = g - p[i]
-                    cmd[i] = w * (V_MAX / max(np.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2), 1e-9))
-                else:
-                    cmd[i] = icmd[i]
+            _aim(p, goals, chase, active, icmd, cmd)
             separation_filter(p, v, cmd, active, R_MIN, 4.5, V_MAX, 0.75, out, DT, MARGIN)
             for _ in range(3):
                 p_old = p.copy()
