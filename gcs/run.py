@@ -11,23 +11,45 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import dataclasses
 import json
 import math
 import signal
 import sys
+from pathlib import Path
 
-from gcs.config import ConfigError, GcsConfig, SafetyConfig, VehicleConfig, load_config
+from gcs.config import (
+    ConfigError,
+    GcsConfig,
+    MocapConfig,
+    SafetyConfig,
+    VehicleConfig,
+    load_config,
+)
 from gcs.flight import Flight
 from gcs.link import LinkError, connect
 from mission.params import MissionParams
 
+# EKF2 for mocap as the position source (gcs.ekf): vision position, height and yaw, no GPS.
+SIM_VISION_PARAMS = {"EKF2_GPS_CTRL": 0, "EKF2_EV_CTRL": 11, "EKF2_HGT_REF": 3,
+                     "EKF2_EV_DELAY": 5.0}
+SIM_MOCAP = MocapConfig(system="sim", noise=0.001, latency=0.005)
+
 
 def sim_layout(pursuers: int, base_port: int = 14540, host: str = "127.0.0.1",
-               ports: list[int] | None = None, **spec_kw):
+               ports: list[int] | None = None, mocap: MocapConfig | bool | None = None,
+               vision_params: bool = True, **spec_kw):
     """(GcsConfig, [VehicleSpec]) of a simulated swarm: capture UAVs spawned in a row on
     the west side of the arena, the target on the east side, 2 m apart. PX4 SITL's ports
-    from `base_port`, or one ground-station port per vehicle from `ports` (tests)."""
+    from `base_port`, or one ground-station port per vehicle from `ports` (tests). With
+    `mocap` (True: SIM_MOCAP), the simulated mocap is every vehicle's position source and
+    the target's state comes from it; vision_params: the vehicles boot with EKF2 set for
+    it (False: as PX4 boots, for `--set-params` to write)."""
     from sitl.spec import VehicleSpec
+
+    mocap = SIM_MOCAP if mocap is True else mocap or None
+    if mocap is not None and vision_params:
+        spec_kw = {**spec_kw, "params": {**SIM_VISION_PARAMS, **spec_kw.get("params", {})}}
 
     specs, vehicles = [], []
     n = pursuers + 1
@@ -47,22 +69,72 @@ def sim_layout(pursuers: int, base_port: int = 14540, host: str = "127.0.0.1",
     safety = SafetyConfig(geofence_lo=(-half, -half, 0.5), geofence_hi=(half, half, 6.5))
     mission = MissionParams().replace(arena={"lo": [-half, -half, 0.5],
                                              "hi": [half, half, 6.5]})
-    return GcsConfig(tuple(vehicles), safety, mission), specs
+    return GcsConfig(tuple(vehicles), safety, mission, mocap=mocap), specs
+
+
+def sim_mocap(cfg: GcsConfig, swarm, **kw):
+    """The simulated mocap (sitl.mocap_sim.SimMocap) of `swarm` for cfg's vehicles, with
+    cfg.mocap's axes, noise and latency (kw: drop, seed, ...)."""
+    from sitl.mocap_sim import SimMocap
+
+    m = cfg.mocap
+    return SimMocap(swarm, {v.rigid_body: v.system_id for v in cfg.vehicles if v.linked},
+                    **{"rate": m.rate, "axes": m.axes, "noise": m.noise,
+                       "latency": m.latency, **kw})
+
+
+def _start_mocap(cfg: GcsConfig, flight: Flight, source, set_params: bool):
+    """The mocap path of cfg's [mocap] hooked into `flight` and started (None without)."""
+    if cfg.mocap is None:
+        if set_params:
+            raise RuntimeError("--set-params: the configuration has no [mocap] table (the "
+                               "parameters written are EKF2's for a mocap flight)")
+        return None
+    from gcs.mocap import MocapFusion, attach_mocap, open_source
+
+    fusion = MocapFusion.from_config(cfg, open_source(cfg.mocap, sim=source))
+    fusion.set_params = set_params
+    attach_mocap(flight, fusion)
+    return fusion.start()
 
 
 async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
               stop_on_capture: bool = False, log=print, exclude: tuple[str, ...] = (),
               view_host: str = "127.0.0.1", view_port: int = 8080,
-              allow_remote_control: bool = False, wait_start: bool = False) -> dict:
+              allow_remote_control: bool = False, wait_start: bool = False,
+              record: str | Path | None = None, config_text: str | None = None,
+              command: str = "", set_params: bool = False, mocap_source=None) -> dict:
     """The whole flight (with the web view unless headless); returns the summary. With
-    wait_start (and a view), take-off waits for the operator's start."""
+    wait_start (and a view), take-off waits for the operator's start; with `record`, the
+    flight is recorded to that MCAP file."""
     unknown = [x for x in exclude if x not in {v.name for v in cfg.captures}]
     if unknown:
         raise RuntimeError(f"--exclude {', '.join(unknown)}: not a capture vehicle of the "
                            f"configuration ({', '.join(v.name for v in cfg.captures)})")
-    mavsdk, links = await connect(cfg)
+    linked = dataclasses.replace(cfg, vehicles=cfg.linked)
+    if cfg.mocap is None:
+        mavsdk, links = await connect(linked)
+    else:  # one MAVSDK per link, so each vision pose reaches its own vehicle only
+        from gcs.mocap import connect_isolated
+
+        mavsdk, links = await connect_isolated(linked)
     flight = Flight(cfg, links, log=log)
     flight.excluded.update(exclude)
+    try:  # with [mocap]: poses to every vehicle, health, the target from the mocap
+        fusion = _start_mocap(cfg, flight, mocap_source, set_params)
+    except BaseException:
+        for v in links.values():
+            v.close()
+        mavsdk.destroy()
+        raise
+    recorder = None
+    if record is not None:
+        from gcs.record import Recorder
+
+        recorder = flight.recorder = Recorder(record, flight, config_text=config_text,
+                                              command=command)
+        print(f"recording: {recorder.path}", file=sys.stdout if log else sys.stderr,
+              flush=True)
     console = None
     view = None
     if not headless:
@@ -108,10 +180,20 @@ async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
             print(f"web view: {view.stats()}", file=sys.stderr, flush=True)
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.remove_signal_handler(signal.SIGINT)
+        if fusion is not None:  # before the recorder and the links it feeds
+            fusion.stop()
+        if recorder is not None:
+            flight.recorder = None
+            rec = recorder.close()
+            if rec["error"]:
+                print(f"recording: {rec['error']}", file=sys.stderr, flush=True)
         for v in links.values():
             v.close()
         mavsdk.destroy()
-    return flight.summary()
+    summary = flight.summary()
+    if recorder is not None:
+        summary["recording"] = str(recorder.path)
+    return summary
 
 
 HELP = ("operator: s = start, h = hold all, r = resume, l = land all, t = return all, "
@@ -150,6 +232,9 @@ def _operator_console(flight: Flight, loop: asyncio.AbstractEventLoop):
 
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pursuers", type=int, default=4, help="capture vehicles (default 4)")
+    p.add_argument("--mocap", action="store_true",
+                   help="the simulated motion capture as every vehicle's position source "
+                        "(EKF2 vision, GPS off) and the target seen through it")
     _common(p)
 
 
@@ -172,11 +257,23 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="web view port (default 8080; the next free one if taken)")
     p.add_argument("--allow-remote-control", action="store_true",
                    help="enable the web view's controls when bound to a non-loopback host")
+    p.add_argument("--record", metavar="FILE.mcap", default=None,
+                   help="record the flight to this MCAP file (default: "
+                        "recordings/<sim|flight>-<date>-<time>.mcap)")
+    p.add_argument("--no-record", action="store_true", help="do not record the flight")
+    p.add_argument("--set-params", action="store_true",
+                   help="with mocap: write the EKF2 parameters a mocap flight needs where "
+                        "pre-flight finds them different (EKF2_EV_CTRL, EKF2_HGT_REF, "
+                        "EKF2_GPS_CTRL, EKF2_EV_DELAY)")
 
 
-def _fly_options(args: argparse.Namespace) -> dict:
+def _fly_options(args: argparse.Namespace, kind: str) -> dict:
+    from gcs.record import default_path
+
+    record = None if args.no_record else (args.record or default_path(kind=kind))
     return {"exclude": tuple(args.exclude), "view_host": args.host, "view_port": args.port,
-            "allow_remote_control": args.allow_remote_control}
+            "allow_remote_control": args.allow_remote_control, "record": record,
+            "command": " ".join(["swarmcap"] + sys.argv[1:]), "set_params": args.set_params}
 
 
 def _report(summary: dict, as_json: bool) -> None:
@@ -196,12 +293,13 @@ def main_sim(args: argparse.Namespace) -> int:
     if not 1 <= args.pursuers <= 16:
         print(f"swarmcap sim: --pursuers {args.pursuers}: must be in 1..16", file=sys.stderr)
         return 2
-    cfg, specs = sim_layout(args.pursuers)
+    cfg, specs = sim_layout(args.pursuers, mocap=args.mocap)
     log = None if args.json else print
     try:
-        with SimSwarm(specs):
+        with SimSwarm(specs) as swarm:
+            source = sim_mocap(cfg, swarm) if args.mocap else None
             summary = asyncio.run(fly(cfg, args.duration, args.headless, log=log,
-                                      **_fly_options(args)))
+                                      **_fly_options(args, "sim"), mocap_source=source))
     except (OSError, LinkError, RuntimeError) as e:
         print(f"swarmcap sim: {e}", file=sys.stderr)
         return 1
@@ -218,7 +316,8 @@ def main_fly(args: argparse.Namespace) -> int:
     log = None if args.json else print
     try:
         summary = asyncio.run(fly(cfg, args.duration, args.headless, log=log,
-                                      **_fly_options(args), wait_start=True))
+                                  **_fly_options(args, "flight"), wait_start=True,
+                                  config_text=Path(args.config).read_text()))
     except (LinkError, RuntimeError) as e:
         print(f"swarmcap fly: {e}", file=sys.stderr)
         return 1

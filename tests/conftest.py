@@ -26,3 +26,22 @@ def ring_positions(n: int, r: float, centre=(0.0, 0.0, 2.0), phase: float = 0.0)
     a = phase + 2 * np.pi * np.arange(n) / n
     c = np.asarray(centre, float)
     return np.stack([c[0] + r * np.cos(a), c[1] + r * np.sin(a), np.full(n, c[2])], axis=1)
+
+
+@pytest.fixture(scope="session")
+def recorded_flight(tmp_path_factory) -> tuple[Path, dict]:
+    """(path, summary) of one recorded flight: `gcs.run.fly` with 3 capture UAVs and the
+    target, simulated PX4 vehicles on free loopback ports, 14 s of mission (it captures)."""
+    import asyncio
+
+    from conftest_sitl import free_udp_ports
+
+    from gcs.run import fly, sim_layout
+    from sitl.swarm import SimSwarm
+
+    path = tmp_path_factory.mktemp("recording") / "flight.mcap"
+    cfg, specs = sim_layout(3, ports=free_udp_ports(4))
+    with SimSwarm(specs):
+        summary = asyncio.run(fly(cfg, 14.0, headless=True, log=None, record=path,
+                                  command="pytest"))
+    return path, summary

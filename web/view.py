@@ -27,6 +27,7 @@ from mavsdk.plugins.telemetry import FlightMode
 from mission.capture import PHASE_NAMES
 from mission.params import ParamError
 from web import scene
+from web.replay import SPEEDS
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 EDITABLE = ("v_e", "k1", "k2", "k3", "k4", "r_l", "r_x")
@@ -62,6 +63,9 @@ class LiveView:
         self._html: dict[str, str] = {}
         self._ring: tuple[float, float] | None = None
         self._note = ""
+        self.trail_seconds, self.plot_seconds = trail_seconds, plot_seconds
+        self.replay = bool(getattr(flight, "timeline", False))  # a web.replay.Replay
+        self._slider_value: float | None = None
 
     # -- life cycle ------------------------------------------------------------------------
 
@@ -186,6 +190,71 @@ class LiveView:
             self._mission_h = gui.add_html("")
         with gui.add_folder("Vehicles"):
             self._vehicles_h = gui.add_html("")
+        if self.replay:
+            self._build_timeline()
+        else:
+            self._build_controls()
+        with gui.add_folder("Distance to target"):
+            n = len(self.flight.captures)
+            series = [{"label": "t (s)"}]
+            for v in self.flight.captures:
+                series.append({"label": v.name, "stroke": "#1e8cff", "width": 1.5})
+            series += [{"label": "r_l - r_x", "stroke": "#14b43c", "width": 1},
+                       {"label": "r_l + r_x", "stroke": "#14b43c", "width": 1}]
+            palette = ("#1e8cff", "#ff8c00", "#9b30ff", "#00a0a0", "#c04040", "#808000")
+            for i in range(n):
+                series[1 + i]["stroke"] = palette[i % len(palette)]
+            z = np.zeros(2)
+            self._plot_h = gui.add_uplot(
+                tuple([np.array([0.0, 1.0])] + [z] * (n + 2)), tuple(series),
+                bands=({"series": (n + 2, n + 1), "fill": "rgba(20,180,60,0.15)"},),
+                scales={"x": {"time": False}}, aspect=1.4)
+
+    def _build_timeline(self) -> None:
+        """Replay: play / pause, speed and a time slider where the live view has controls."""
+        gui = self.server.gui
+        r = self.flight
+        with gui.add_folder("Timeline"):
+            self._play_h = gui.add_button("pause" if r.playing else "play")
+            self._play_h.on_click(lambda _e: self._toggle_play())
+            self._speed_h = gui.add_dropdown("speed", SPEEDS, initial_value=_speed_str(r.speed))
+            self._speed_h.on_update(lambda _e: setattr(r, "speed", float(self._speed_h.value)))
+            step = max(r.rec.dt, round(r.duration / 2000, 2))
+            self._slider_h = gui.add_slider("t (s)", min=round(r.t0, 2), max=round(r.t1, 2),
+                                            step=step, initial_value=round(r.t0, 2))
+            self._slider_h.on_update(lambda _e: self._scrub())
+            self._time_h = gui.add_html("")
+        self._status_h = gui.add_html("")
+
+    def _toggle_play(self) -> None:
+        r = self.flight
+        if not r.playing and r.cursor >= r.t1:
+            r.seek(r.t0)
+        r.playing = not r.playing
+        self._play_h.label = "pause" if r.playing else "play"
+
+    def _scrub(self) -> None:
+        value = float(self._slider_h.value)
+        if self._slider_value is not None and abs(value - self._slider_value) < 1e-9:
+            return  # our own update of the slider, not the user's
+        self.flight.seek(value)
+
+    def _update_timeline(self) -> None:
+        r = self.flight
+        value = round(r.cursor, 2)
+        if self._slider_value is None or abs(value - self._slider_value) >= 0.005:
+            self._slider_value = value
+            self._slider_h.value = value
+        label = "pause" if r.playing else "play"
+        if self._play_h.label != label:
+            self._play_h.label = label
+        self._set_html("time", self._time_h,
+                       f'<p class="replay-time">t = {r.cursor:.2f} s of {r.t1:.2f} s '
+                       f"&middot; x{r.speed:g} &middot; "
+                       f'{"playing" if r.playing else "paused"}</p>')
+
+    def _build_controls(self) -> None:
+        gui = self.server.gui
         with gui.add_folder("Controls"):
             if self.controls_enabled:
                 gui.add_markdown("*start*: take-off once the pre-flight checks pass (`swarmcap "
@@ -211,21 +280,6 @@ class LiveView:
                 h.on_update(lambda _e, k=name: self._param(k))
                 self._inputs[name] = h
             self._param_h = gui.add_html("")
-        with gui.add_folder("Distance to target"):
-            n = len(self.flight.captures)
-            series = [{"label": "t (s)"}]
-            for v in self.flight.captures:
-                series.append({"label": v.name, "stroke": "#1e8cff", "width": 1.5})
-            series += [{"label": "r_l - r_x", "stroke": "#14b43c", "width": 1},
-                       {"label": "r_l + r_x", "stroke": "#14b43c", "width": 1}]
-            palette = ("#1e8cff", "#ff8c00", "#9b30ff", "#00a0a0", "#c04040", "#808000")
-            for i in range(n):
-                series[1 + i]["stroke"] = palette[i % len(palette)]
-            z = np.zeros(2)
-            self._plot_h = gui.add_uplot(
-                tuple([np.array([0.0, 1.0])] + [z] * (n + 2)), tuple(series),
-                bands=({"series": (n + 2, n + 1), "fill": "rgba(20,180,60,0.15)"},),
-                scales={"x": {"time": False}}, aspect=1.4)
 
     def _set_html(self, key: str, handle, content: str) -> None:
         if self._html.get(key) != content:
@@ -310,9 +364,13 @@ class LiveView:
             if self._labels.get(v.name) != text:
                 self._labels[v.name] = text
                 self._labelh[v.name].text = text
-            trail = self._trails[v.name]
-            trail.append(p.copy())
-            sg, cl = scene.trail_segments(np.array(trail), colour)
+            if self.replay:
+                pts = self.flight.trail(i, self.trail_seconds)
+            else:
+                trail = self._trails[v.name]
+                trail.append(p.copy())
+                pts = np.array(trail)
+            sg, cl = scene.trail_segments(pts, colour)
             segs.append(sg)
             cols.append(cl)
         if segs:
@@ -382,16 +440,25 @@ class LiveView:
         self._set_html("status", self._status_h,
                        f'<p class="note">{html.escape(self._note)}</p>'
                        f'<p style="font-size:0.75em">{last}</p>')
+        if self.replay:
+            self._update_timeline()
         now = time.monotonic()
         if s.out is not None and now - self._last_plot >= 0.5:
             self._last_plot = now
-            self._plot_t.append(s.t)
-            self._plot_d.append(np.linalg.norm(s.positions - s.target, axis=1))
             r_l, r_x = self._radii()
-            t = np.array(self._plot_t)
-            d = np.array(self._plot_d)
+            if self.replay:
+                t, d = self.flight.plot_window(self.plot_seconds)
+            else:
+                self._plot_t.append(s.t)
+                self._plot_d.append(np.linalg.norm(s.positions - s.target, axis=1))
+                t = np.array(self._plot_t)
+                d = np.array(self._plot_d)
             self._plot_h.data = tuple([t] + [d[:, i] for i in range(d.shape[1])]
                                       + [np.full(len(t), r_l - r_x), np.full(len(t), r_l + r_x)])
+
+
+def _speed_str(speed: float) -> str:
+    return min(SPEEDS, key=lambda x: abs(float(x) - speed))
 
 
 def start_view(flight, host: str = "127.0.0.1", port: int = 8080,

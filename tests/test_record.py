@@ -1,0 +1,166 @@
+"""Flight recording (gcs/record.py) and reading it back (gcs/recording.py)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from gcs.record import MISSION, SCENE, TF, pose_topic, state_topic
+from gcs.recording import RecordingError, read_recording
+
+SWARMCAP = Path(sys.executable).with_name("swarmcap")
+
+
+def test_recording_reads_back_what_the_flight_did(recorded_flight):
+    path, summary = recorded_flight
+    rec = read_recording(path)
+    assert not rec.truncated, rec.problem
+    assert rec.captures == ["c1", "c2", "c3"] and rec.target == "target"
+    # every control tick of the flight is in the file
+    assert len(rec) == summary["ticks"]
+    steps = np.diff(rec.t) / rec.dt  # 1 a tick; more where the loop overran and skipped
+    assert np.allclose(steps, np.round(steps), atol=0.05) and (np.round(steps) >= 1).all()
+    assert (np.round(steps) > 1).sum() == rec.overruns == summary["overruns"]
+    assert np.isfinite(rec.position).all()
+    # what the summary says happened is what the file says
+    assert summary["captured"] and rec.captured[-1]
+    assert rec.capture_time == pytest.approx(summary["capture_time_s"], abs=1e-3)
+    d = np.linalg.norm(rec.position[:, :, None] - rec.position[:, None], axis=3)
+    iu = np.triu_indices(rec.n + 1, 1)
+    assert d[:, iu[0], iu[1]].min() == pytest.approx(summary["min_separation_m"], abs=1e-3)
+    # commands were sent in flight, to every capture UAV and the target we fly
+    assert np.isfinite(rec.command[rec.mode.index("flying")]).all()
+    # phases progress and the game ran
+    assert rec.phase[0].max() <= 1 and (rec.phase[-1] == 4).all()
+    assert rec.converged.mean() > 0.99
+    # events, raw telemetry, the embedded configuration
+    kinds = [k for _, k, _ in rec.events]
+    assert "operator" in kinds and any("captured" in e for _, _, e in rec.events)
+    assert rec.armed.all() and {"OFFBOARD"} <= {m for row in rec.flight_mode for m in row}
+    assert rec.config["safety"]["min_separation"] == pytest.approx(0.3)
+    assert [v["name"] for v in rec.config["vehicles"]] == ["c1", "c2", "c3", "target"]
+    assert rec.meta["command"] == "pytest"
+    assert (rec.lateness_ms < 30).mean() > 0.99
+
+
+def test_foxglove_topics_follow_their_schemas(recorded_flight):
+    path, _ = recorded_flight
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        by_topic = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+        assert by_topic[SCENE].name == "foxglove.SceneUpdate"
+        assert by_topic[TF].name == "foxglove.FrameTransforms"
+        assert by_topic[pose_topic("c1")].name == "foxglove.PoseInFrame"
+        assert by_topic["/events"].name == "foxglove.Log"
+        assert all(c.message_encoding == "json" for c in summary.channels.values())
+        assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
+        checked: dict[str, int] = {}
+        for schema, channel, message in reader.iter_messages():
+            if checked.get(channel.topic, 0) >= 3:
+                continue
+            msg = json.loads(message.data)
+            jsonschema.validate(msg, json.loads(schema.data))
+            checked[channel.topic] = checked.get(channel.topic, 0) + 1
+    assert {SCENE, TF, MISSION, state_topic("target"), "/events"} <= set(checked)
+
+
+def test_scene_draws_vehicles_ring_and_fence(recorded_flight):
+    path, _ = recorded_flight
+    with open(path, "rb") as f:
+        scenes = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=[SCENE])]
+    assert len(scenes) > 50  # ~10 Hz over 14 s
+    ids = {e["id"] for s in scenes for e in s["entities"]}
+    assert {"vehicle/c1", "vehicle/target", "pipeline", "geofence"} <= ids
+    last = {e["id"]: e for e in scenes[-1]["entities"]}
+    ring = last["pipeline"]["lines"][0]["points"]
+    centre = np.mean([[p["x"], p["y"], p["z"]] for p in ring], axis=0)
+    tgt = last["vehicle/target"]["cubes"][0]["pose"]["position"]
+    assert np.linalg.norm(centre - [tgt["x"], tgt["y"], tgt["z"]]) < 0.6
+    assert len(last["pipeline"]["spheres"]) >= 3  # the capture points
+
+
+def test_truncated_file_reads_up_to_the_cut(recorded_flight, tmp_path):
+    path, _ = recorded_flight
+    data = path.read_bytes()
+    full = read_recording(path)
+    cut = tmp_path / "cut.mcap"
+    last = 0
+    for frac in (0.2, 0.5, 0.67, 0.9, 0.999):
+        cut.write_bytes(data[: int(len(data) * frac)])
+        rec = read_recording(cut)
+        assert rec.truncated and rec.problem
+        assert last <= len(rec) <= len(full)
+        assert np.array_equal(rec.position, full.position[: len(rec)])
+        last = len(rec)
+    assert last > 0.8 * len(full)
+    assert "truncated" in rec.describe() and f"{rec.t[-1]:.2f}" in rec.describe()
+
+
+def test_bad_files_give_one_line_errors(tmp_path):
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a recording\n")
+    with pytest.raises(RecordingError, match="not an MCAP file"):
+        read_recording(text)
+    with pytest.raises(RecordingError, match="cannot open"):
+        read_recording(tmp_path / "missing.mcap")
+    other = tmp_path / "other.mcap"
+    with open(other, "wb") as f:
+        w = Writer(f)
+        w.start()
+        ch = w.register_channel("/chatter", "json", 0)
+        w.add_message(ch, log_time=1, publish_time=1, data=b'{"a": 1}')
+        w.finish()
+    with pytest.raises(RecordingError, match="not a swarmcap recording") as e:
+        read_recording(other)
+    assert "\n" not in str(e.value)
+
+
+def test_sigkill_leaves_a_readable_file(tmp_path):
+    """A recording `swarmcap sim` killed with SIGKILL mid-flight reads to a recent moment."""
+    path = tmp_path / "killed.mcap"
+    log = tmp_path / "sim.log"
+    proc = subprocess.Popen(
+        [str(SWARMCAP), "sim", "--headless", "--pursuers", "2", "--duration", "120",
+         "--record", str(path)], cwd=tmp_path, stdout=log.open("w"), stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 90
+        rec = None
+        while time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.5)
+            if path.exists() and path.stat().st_size > 0:
+                try:
+                    rec = read_recording(path)
+                except RecordingError:
+                    continue
+                if len(rec) and rec.t[-1] > 4.0:
+                    break
+        assert rec is not None and len(rec) and rec.t[-1] > 4.0, log.read_text()
+        time.sleep(2.0)
+        t_kill_mono = time.monotonic()
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    rec = read_recording(path)
+    assert rec.truncated
+    # It reads up to a recent moment: the last tick within ~1.5 s (the flush period) of
+    # the kill, measured on the wall clock of the ticks' log times.
+    lag = time.time() - (time.monotonic() - t_kill_mono) - rec.wall[-1] / 1e9
+    assert 0 <= lag < 1.6, lag
+    assert rec.t[-1] > 4.0
+    assert np.isfinite(rec.position[-1]).all()
