@@ -18,9 +18,11 @@ def _lazy(module: str, name: str = "main"):
 
 def build_parser() -> argparse.ArgumentParser:
     from gcs.evaluate import add_arguments as add_eval_arguments
+    from gcs.report import add_arguments as add_report_arguments
     from gcs.run import add_fly_arguments, add_sim_arguments
     from sitl.cli import add_arguments as add_sitl_arguments
     from sitl.px4 import add_arguments as add_px4_arguments
+    from web.replay import add_arguments as add_replay_arguments
 
     p = argparse.ArgumentParser(
         prog="swarmcap",
@@ -39,6 +41,10 @@ def build_parser() -> argparse.ArgumentParser:
          add_px4_arguments, _lazy("sitl.px4")),
         ("eval", "evaluate methods over many simulated episodes", add_eval_arguments,
          _lazy("gcs.evaluate")),
+        ("replay", "replay a recorded flight in the web view (timeline: play, scrub)",
+         add_replay_arguments, _lazy("web.replay")),
+        ("report", "metrics, plots and a summary of a recorded flight", add_report_arguments,
+         _lazy("gcs.report")),
         ("bench", "time one full mission step, numba vs plain numpy", _bench_arguments,
          _lazy("gcs.bench")),
     ]

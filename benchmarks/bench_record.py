@@ -1,0 +1,72 @@
+"""What recording costs: the control tick's time with and without it, and the file size.
+
+    .venv/bin/python benchmarks/bench_record.py [--n 4] [--duration 60]
+
+Two flights of N capture + 1 target simulated vehicles (in a child process, as in
+bench_gcs.py), one recorded and one not, in one run. Prints the tick's compute time
+(median, p99) for both, the recorder's own share of the tick (its snapshot), and the
+bytes per tick, extrapolated to a 10-minute flight at the mission's rate (goals: under
+5 % of a tick; under 50 MB for 10 minutes of 5 vehicles).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_gcs import serve  # noqa: E402
+
+from gcs.run import fly, sim_layout  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=4)
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--serve", type=int, nargs="+", help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.serve:
+        serve(a.serve[0], a.serve[1:])
+        return
+    sys.path.insert(0, "tests")
+    from conftest_sitl import free_udp_ports
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, record in (("not recorded", None), ("recorded", Path(tmp) / "b.mcap")):
+            ports = free_udp_ports(a.n + 1)
+            child = subprocess.Popen([sys.executable, __file__, "--serve", str(a.n),
+                                      *map(str, ports)], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True)
+            assert child.stdout.readline().strip() == "ready"
+            cfg, _ = sim_layout(a.n, ports=ports)
+            out[label] = asyncio.run(fly(cfg, a.duration, headless=True, log=None,
+                                         record=record))
+            child.stdin.close()
+            child.wait(timeout=30)
+    period_ms = 1e3 * cfg.mission.dt
+    print(f"{a.n} + 1 vehicles, {a.duration:g} s of mission each")
+    for label, s in out.items():
+        print(f"  {label:<13} tick compute median {s['compute_median_ms']:.3f} ms, "
+              f"p99 {s['compute_p99_ms']:.3f} ms; loop p99 jitter "
+              f"{s['loop_p99_jitter_ms']:.2f} ms, overruns {s['overruns']}")
+    r = out["recorded"]
+    base = out["not recorded"]["compute_median_ms"]
+    cost = r["recording_tick_cost_p50_ms"]
+    print(f"  recorder in the tick: median {cost * 1e3:.0f} us, p99 "
+          f"{r['recording_tick_cost_p99_ms'] * 1e3:.0f} us = {100 * cost / base:.1f} % of the "
+          f"tick's median compute, {100 * cost / period_ms:.2f} % of the {period_ms:.0f} ms "
+          f"period")
+    per_tick = r["recording_bytes"] / r["ticks"]
+    ten = per_tick * 600 / cfg.mission.dt
+    print(f"  file: {r['recording_bytes'] / 1e6:.2f} MB for {r['ticks']} ticks = "
+          f"{per_tick / 1e3:.2f} kB per tick -> {ten / 1e6:.1f} MB for 10 minutes")
+
+
+if __name__ == "__main__":
+    main()
