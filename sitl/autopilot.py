@@ -11,6 +11,14 @@ arming stays denied until another mode is selected.
 
 World frame ENU (z up, mission convention); local NED about the spawn point, which is
 the EKF origin; times in seconds since boot. `step(dt)` advances everything by dt.
+
+Estimate and truth: with GPS (the default) the estimator is perfect. With vision as the
+position source (EKF2_GPS_CTRL 0, EKF2_EV_CTRL bit 1; sitl.estimator) every controller
+flies on the estimate (`nav_position`, `yaw`) while the physics moves the truth
+(`position`, `true_yaw`): a wrong vision pose moves the real vehicle. Without a fresh
+vision pose the local position is invalid: modes that need it are refused, arming is
+denied, and an armed vehicle descends (PX4's position-loss failsafe: Descend, reported
+as Land, with no horizontal control).
 """
 
 from __future__ import annotations
@@ -22,6 +30,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from mission.vehicle import VehicleModel, VehicleParams
+from sitl.estimator import VisionEstimator, rotate_up, vision_mode
 from sitl.failsafe import (
     DISARM,
     TERMINATE,
@@ -85,8 +94,11 @@ class Autopilot:
         self.landed = True
         self.user_mode = Mode.HOLD
         self.failsafe: Mode | str | None = None
-        self.yaw = wrap_pi(float(yaw))
+        self.true_yaw = wrap_pi(float(yaw))  # rad, NED heading of the real vehicle
+        self.yaw = self.true_yaw  # the estimator's heading, which the controllers use
         self.yaw_rate = 0.0
+        self.estimator = VisionEstimator()
+        self.estimator.record(0.0, spawn, self.true_yaw)
         self.setpoint: Setpoint | None = None
         self.setpoint_time = -math.inf
         self.gcs_heartbeat_time: float | None = None
@@ -109,6 +121,50 @@ class Autopilot:
     def ready(self) -> bool:
         """Estimator and GPS ready (after boot_time) and some battery left."""
         return self.t >= self.boot_time and self.battery > 0.0
+
+    @property
+    def vision_mode(self) -> bool:
+        """Position from external vision (EKF2_GPS_CTRL 0, EKF2_EV_CTRL bit 1)."""
+        return vision_mode(self.params)
+
+    @property
+    def position_ok(self) -> bool:
+        """A valid local position estimate: ready, and fusing vision in vision mode."""
+        return self.ready and (not self.vision_mode or self.estimator.fusing)
+
+    @property
+    def heading_error(self) -> float:
+        """Estimated minus true heading (rad): non-zero only with vision yaw."""
+        return self.estimator.yaw_error if self.vision_mode else 0.0
+
+    @property
+    def nav_position(self) -> np.ndarray:
+        """The estimated world ENU position (spawn + local estimate) the controllers use."""
+        if not self.vision_mode:
+            return self.position
+        return self.estimator.position(self.spawn, self.position, self.params)
+
+    @property
+    def nav_velocity(self) -> np.ndarray:
+        """The estimated world ENU velocity: the true one, seen with the estimated heading."""
+        e = self.heading_error
+        return self.velocity if e == 0.0 else rotate_up(self.velocity, -e)
+
+    @property
+    def nav_acceleration(self) -> np.ndarray:
+        """The estimated world ENU acceleration (the model's), as nav_velocity."""
+        acc = self.model.state[0, 3:6]
+        e = self.heading_error
+        return acc if e == 0.0 else rotate_up(acc, -e)
+
+    @property
+    def nav_local_position(self) -> np.ndarray:
+        """The estimated local NED position, as LOCAL_POSITION_NED reports it."""
+        return enu_to_ned(self.nav_position - self.spawn)
+
+    def _nav_ground(self, nav_pos) -> float:
+        """The ground's height in the estimate's frame."""
+        return self.ground + float(nav_pos[2] - self.position[2])
 
     @property
     def nav_mode(self) -> Mode:
@@ -154,6 +210,8 @@ class Autopilot:
         """Whether PX4 would let the vehicle be in `mode` now."""
         if mode.needs_rc or mode is Mode.MISSION:  # no RC; the mission is always empty
             return False
+        if mode is not Mode.LAND and not self.position_ok:  # Land can descend without
+            return False
         if mode is Mode.OFFBOARD:
             return self.ready and self.offboard_available()
         return self.ready
@@ -162,6 +220,8 @@ class Autopilot:
         """Why arming is refused now, or None if it is allowed."""
         if not self.ready:
             return "Arming denied: Resolve system health failures first"
+        if not self.position_ok:
+            return "Arming denied: no local position"
         if self.battery <= self.params["BAT_CRIT_THR"]:
             return "Arming denied: battery critically low"
         if not self.landed:
@@ -189,7 +249,7 @@ class Autopilot:
         self._landed_time = self.t
         self.failsafe = None
         self._nav = None
-        self.home = self.position.copy()  # PX4 sets home on arming
+        self.home = self.nav_position.copy()  # PX4 sets home on arming
         self.home_version += 1
         self.notify(INFO, "Armed by external command")
         return ACCEPTED
@@ -221,10 +281,11 @@ class Autopilot:
         ground) and hold there; ref_alt is the AMSL altitude of the world origin."""
         result = self.set_mode(Mode.TAKEOFF)
         if result == ACCEPTED:
-            up = (self.ground + self.params["MIS_TAKEOFF_ALT"] if math.isnan(altitude_amsl)
+            pos = self.nav_position
+            ground = self._nav_ground(pos)
+            up = (ground + self.params["MIS_TAKEOFF_ALT"] if math.isnan(altitude_amsl)
                   else altitude_amsl - ref_alt)
-            self._target = np.array([self.position[0], self.position[1],
-                                     max(up, self.ground + 0.5)])
+            self._target = np.array([pos[0], pos[1], max(up, ground + 0.5)])
             self._nav = Mode.TAKEOFF
         return result
 
@@ -245,6 +306,7 @@ class Autopilot:
         if not dt > 0.0:
             raise ValueError(f"dt = {dt!r}: must be > 0")
         self.t += dt
+        self.estimator.update(self.t, self.params)
         self._check_failsafes()
         self._auto_disarm()
         if self.armed:
@@ -255,6 +317,17 @@ class Autopilot:
             self._fall(dt)
         self._turn(dt)
         self._drain(dt)
+        self.estimator.record(self.t, self.position, self.true_yaw)
+
+    def vision_sample(self, stamp: float | None, pos_ned, yaw: float | None = None) -> bool:
+        """A vision pose (VISION_POSITION_ESTIMATE / ODOMETRY): stamp in s of autopilot
+        time (None: unknown), local NED position (m), NED yaw (rad, None: none)."""
+        was = self.estimator.fusing
+        ok = self.estimator.sample(self.t, stamp, pos_ned, yaw, self.params)
+        if ok and not was and self.estimator.fusing and self.vision_mode and self.armed:
+            self.notify(INFO, "EKF: vision position fusion resumed")
+        self.yaw = wrap_pi(self.true_yaw + self.heading_error)
+        return ok
 
     def _disarm(self, text: str) -> None:
         self.armed = False
@@ -262,11 +335,12 @@ class Autopilot:
         self._nav = None
         self.notify(INFO, text)
 
-    def _trigger(self, action: Mode | str, why: str) -> None:
+    def _trigger(self, action: Mode | str, why: str, label: str | None = None) -> None:
         """Latch a failsafe action unless an equal or worse one is active."""
         if self.failsafe is not None and severity(self.failsafe) >= severity(action):
             return
-        label = action.label if isinstance(action, Mode) else action.capitalize()
+        if label is None:
+            label = action.label if isinstance(action, Mode) else action.capitalize()
         self.notify(CRITICAL, f"Failsafe: {why}, triggering {label}")
         if action in (DISARM, TERMINATE):
             self._disarm(f"Disarmed by failsafe ({action})")
@@ -277,6 +351,8 @@ class Autopilot:
         if not self.armed:
             return
         p = self.params
+        if self.vision_mode and not self.position_ok:
+            self._trigger(Mode.LAND, "no local position", "Descend")
         if self.user_mode is Mode.OFFBOARD and not self.offboard_available():
             self._trigger(offboard_loss_action(p), "no offboard signal")
         dll = data_link_loss_action(p)
@@ -312,7 +388,7 @@ class Autopilot:
     def _enter(self, nav) -> None:
         """Initialise the navigator for a newly active navigation state."""
         self._nav = nav
-        pos = self.position
+        pos = self.nav_position
         if nav is Mode.HOLD or nav is Mode.LAND:
             self._target = pos.copy()
         elif nav is Mode.RTL:
@@ -321,14 +397,14 @@ class Autopilot:
             self._rtl_phase = "climb"
         elif nav is Mode.TAKEOFF:  # entered by a mode change: PX4's default altitude
             self._target = np.array([pos[0], pos[1],
-                                     self.ground + self.params["MIS_TAKEOFF_ALT"]])
+                                     self._nav_ground(pos) + self.params["MIS_TAKEOFF_ALT"]])
 
     def _navigate(self) -> np.ndarray:
         """The velocity command (world ENU) of the active navigation state."""
         nav = self.nav_mode
         if nav is not self._nav:
             self._enter(nav)
-        p, pos = self.params, self.position
+        p, pos = self.params, self.nav_position
         if nav is Mode.OFFBOARD:
             return self._offboard_command()
         if nav is Mode.TAKEOFF:
@@ -339,8 +415,9 @@ class Autopilot:
                 self._enter(Mode.HOLD)
             return v
         if nav is Mode.LAND or (nav is Mode.RTL and self._rtl_phase == "land"):
-            v = track(pos, self._target, p)
-            v[2] = -land_speed(pos[2] - self.ground, p)
+            # Descend without a position: level, no horizontal control.
+            v = track(pos, self._target, p) if self.position_ok else np.zeros(3)
+            v[2] = -land_speed(pos[2] - self._nav_ground(pos), p)
             return v
         if nav is Mode.RTL:
             if self._rtl_phase == "climb" and abs(self._target[2] - pos[2]) < 0.2:
@@ -365,7 +442,8 @@ class Autopilot:
             v = ned_to_enu(vel)
         if sp.position is not None:
             target = self.spawn + ned_to_enu(sp.position)
-            v = track(self.position, target, p, feedforward=v, xy_max=p["MPC_XY_VEL_MAX"])
+            v = track(self.nav_position, target, p, feedforward=v,
+                      xy_max=p["MPC_XY_VEL_MAX"])
         return limit_velocity(v, p["MPC_XY_VEL_MAX"], p["MPC_Z_VEL_MAX_UP"],
                               p["MPC_Z_VEL_MAX_DN"])
 
@@ -379,7 +457,8 @@ class Autopilot:
             self.landed = False
             self._took_off = True
             self._ground_time = 0.0
-        m.step(self.cmd, dt)
+        e = self.heading_error  # the command is flown in the estimator's frame
+        m.step(self.cmd if e == 0.0 else rotate_up(self.cmd, e), dt)
         pos, vel = m.pos[0], m.vel[0]
         if pos[2] <= self.ground + 0.02:
             if pos[2] < self.ground:
@@ -428,7 +507,8 @@ class Autopilot:
                 rate = sp.yaw_rate
             rate = min(max(rate, -max_rate), max_rate)
         self.yaw_rate = rate
-        self.yaw = wrap_pi(self.yaw + rate * dt)
+        self.true_yaw = wrap_pi(self.true_yaw + rate * dt)
+        self.yaw = wrap_pi(self.true_yaw + self.heading_error)
 
     def _drain(self, dt: float) -> None:
         if self.armed and self.battery_drain > 0.0:

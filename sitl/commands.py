@@ -89,6 +89,9 @@ def _request_message(v: SimVehicle, cmd: Command, msg_id: int) -> None:
             _ack(v, cmd, DENIED)
             return
         msg = v.build(name)
+        if msg is None:  # e.g. no global position to report
+            _ack(v, cmd, mav.MAV_RESULT_FAILED)
+            return
     _ack(v, cmd, ACCEPTED)
     v.send([msg])
 
@@ -122,7 +125,7 @@ def handle_command(v: SimVehicle, cmd: Command) -> None:
         _ack(v, cmd, ACCEPTED)
     elif c == mav.MAV_CMD_DO_SET_HOME:
         if p[0] >= 0.5:
-            ap.set_home(ap.position)
+            ap.set_home(ap.nav_position)
         elif all(math.isfinite(x) for x in p[4:7]):
             ap.set_home(v.georef.to_enu(p[4], p[5], p[6]))
         else:

@@ -54,6 +54,21 @@ PARAMS: dict[str, tuple[int, float, float, float]] = {
     "BAT_EMERGEN_THR": (REAL32, 0.05, 0.03, 0.5),
     "COM_LOW_BAT_ACT": (INT32, 0, 0, 3),
     "BAT1_N_CELLS": (INT32, 4, 1, 16),
+    # EKF2 aiding sources (src/modules/ekf2/params_*.yaml). GPS_CTRL bits: 1 lon/lat,
+    # 2 altitude, 4 3D velocity, 8 dual-antenna heading (0: GPS not fused). EV_CTRL bits:
+    # 1 horizontal position, 2 vertical position, 4 3D velocity, 8 yaw. HGT_REF: 0 baro,
+    # 1 GPS, 2 range, 3 vision. EV_DELAY: ms of the vision sample behind its timestamp.
+    # EV_NOISE_MD: 0 the message's variance (parameters as lower bound), 1 parameters.
+    # MAG_TYPE: 0 automatic, 1 heading, 5 none, 6 init only. Simulated: GPS_CTRL 0 with
+    # EV_CTRL bit 1 makes vision the position source (sitl.estimator).
+    "EKF2_GPS_CTRL": (INT32, 7, 0, 15),
+    "EKF2_EV_CTRL": (INT32, 0, 0, 15),
+    "EKF2_HGT_REF": (INT32, 1, 0, 3),
+    "EKF2_EV_DELAY": (REAL32, 0.0, 0.0, 300.0),
+    "EKF2_EV_NOISE_MD": (INT32, 0, 0, 1),
+    "EKF2_EVP_NOISE": (REAL32, 0.1, 0.01, 10.0),
+    "EKF2_EVA_NOISE": (REAL32, 0.1, 0.05, 10.0),
+    "EKF2_MAG_TYPE": (INT32, 0, 0, 6),
 }
 
 

@@ -5,6 +5,13 @@ the physics at a fixed rate and sends the streams that are due (bundled into one
 datagram per step, as PX4 fills a UDP packet); received messages are acted on at once.
 Link faults (loss, latency, cut) apply to every datagram both ways; a muted vehicle
 sends nothing; a "deaf" one ignores commands, parameter and mission requests.
+
+Vision poses (VISION_POSITION_ESTIMATE, ODOMETRY) go to the estimator as PX4's MAVLink
+receiver passes them on (mavlink_receiver.cpp), stamped with their arrival time: PX4
+converts a message's timestamp only once TIMESYNC with the sender has converged
+(Timesync::sync_stamp, 500 round trips), and MAVSDK 4 does not answer TIMESYNC. The
+truth (what a motion-capture system sees) is kept for a few seconds for tests and
+sitl.mocap_sim, readable from any thread.
 """
 
 from __future__ import annotations
@@ -13,20 +20,31 @@ import asyncio
 import dataclasses
 import logging
 import math
+import threading
+from collections import deque
 from collections.abc import Callable
+from typing import NamedTuple
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from sitl.autopilot import Autopilot, Setpoint
 from sitl.commands import Command, handle_command
 from sitl.faults import Faults, LinkGate
-from sitl.frames import GeoRef
+from sitl.frames import (
+    GeoRef,
+    enu_to_ned,
+    euler_from_accel,
+    quat_ned_frd_to_enu_flu,
+    quaternion_from_euler,
+    yaw_from_quat_ned,
+)
 from sitl.params import ParamStore
 from sitl.protocols import MISSION_MESSAGES, PARAM_MESSAGES, handle_mission, handle_param
 from sitl.spec import VehicleSpec
 from sitl.telemetry import STREAMS, Telemetry
 
-__all__ = ["SimVehicle"]
+__all__ = ["SimVehicle", "Truth"]
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +56,36 @@ IGNORE_POS, IGNORE_VEL, IGNORE_ACC = 0b111, 0b111 << 3, 0b111 << 6
 IGNORE_YAW, IGNORE_YAW_RATE = 1 << 10, 1 << 11
 LOCAL_FRAMES = (mav.MAV_FRAME_LOCAL_NED,)
 BODY_FRAMES = (mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_FRD)
+TRUTH_HISTORY = 2.0  # s of truth kept for truth_at()
+# ODOMETRY estimator types PX4 passes to EKF2 (vehicle_visual_odometry); MOCAP goes to
+# vehicle_mocap_odometry, which EKF2 does not fuse; the rest are refused with a message.
+FUSED_ESTIMATORS = (mav.MAV_ESTIMATOR_TYPE_UNKNOWN, mav.MAV_ESTIMATOR_TYPE_NAIVE,
+                    mav.MAV_ESTIMATOR_TYPE_VISION, mav.MAV_ESTIMATOR_TYPE_VIO)
+
+
+class Truth(NamedTuple):
+    """What the vehicle really does: world ENU position (m) and velocity (m/s), body FLU
+    in ENU attitude (w, x, y, z), at `time` (s on the swarm's clock)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    quaternion: np.ndarray
+    time: float
+
+
+def _odometry_position(msg) -> tuple[float, float, float] | None:
+    """ODOMETRY's position in the local NED/FRD frame, as PX4 reads frame_id (None: a
+    frame PX4 does not take, or not finite)."""
+    x, y, z, f = msg.x, msg.y, msg.z, msg.frame_id
+    if f in (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_FRD):
+        p = (x, y, z)
+    elif f == mav.MAV_FRAME_LOCAL_ENU:
+        p = (y, x, -z)
+    elif f == mav.MAV_FRAME_LOCAL_FLU:
+        p = (x, -y, -z)
+    else:
+        return None
+    return p if all(math.isfinite(c) for c in p) else None
 
 
 class _Protocol(asyncio.DatagramProtocol):
@@ -79,6 +127,10 @@ class SimVehicle:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._task: asyncio.Task | None = None
         self.address: tuple[str, int] | None = None  # bound (host, port)
+        self._truth_lock = threading.Lock()
+        n = int(TRUTH_HISTORY * spec.physics_rate) + 2
+        self._history: deque[tuple[float, np.ndarray, np.ndarray, np.ndarray, float]] = \
+            deque(maxlen=n)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -88,6 +140,7 @@ class SimVehicle:
         self._transport, _ = await self._loop.create_datagram_endpoint(
             lambda: _Protocol(self), local_addr=(self.spec.bind, self.spec.local))
         self.address = self._transport.get_extra_info("sockname")[:2]
+        self._record_truth()  # the swarm's clock has started
         self._task = self._loop.create_task(self._run(), name=f"sitl-{self.system_id}")
 
     async def close(self) -> None:
@@ -133,6 +186,64 @@ class SimVehicle:
                                                         or now < f.restore_at):
             changes["restore_at"] = max(now, f.cut_at + 1e-6)
         self.set_faults(**changes)
+
+    # ------------------------------------------------------------------ truth
+
+    def _entry(self):
+        ap = self.autopilot
+        return (self._clock(), ap.position.copy(), ap.velocity.copy(),
+                ap.model.state[0, 3:6].copy(), ap.true_yaw)
+
+    def _record_truth(self) -> None:
+        entry = self._entry()
+        with self._truth_lock:
+            self._history.append(entry)
+
+    @staticmethod
+    def _as_truth(entry) -> Truth:
+        t, pos, vel, acc, yaw = entry
+        roll, pitch, _ = euler_from_accel(enu_to_ned(acc), yaw)
+        q = quat_ned_frd_to_enu_flu(quaternion_from_euler(roll, pitch, yaw))
+        return Truth(pos.copy(), vel.copy(), q, t)
+
+    def truth(self) -> Truth:
+        """The latest truth (thread-safe)."""
+        with self._truth_lock:
+            entry = self._history[-1] if self._history else None
+        return self._as_truth(entry if entry is not None else self._entry())
+
+    def truth_at(self, t: float) -> Truth:
+        """The truth at swarm time t, linear between physics steps (position, velocity),
+        clamped to the last TRUTH_HISTORY seconds (thread-safe)."""
+        with self._truth_lock:
+            hist = self._history
+            if not hist:
+                h, edge = None, None
+            elif hist[0][0] < t < hist[-1][0]:
+                h, edge = list(hist), None
+            else:
+                h, edge = None, hist[0] if t <= hist[0][0] else hist[-1]
+        if h is None:
+            return self._as_truth(edge if edge is not None else self._entry())
+        times = [e[0] for e in h]
+        i = int(np.searchsorted(times, t))  # times[i - 1] < t <= times[i]
+        (t0, p0, v0, a0, y0), (t1, p1, v1, _, _) = h[i - 1], h[i]
+        a = (t - t0) / (t1 - t0) if t1 > t0 else 1.0
+        return self._as_truth((t, p0 + a * (p1 - p0), v0 + a * (v1 - v0), a0, y0))
+
+    def vision_age(self) -> float:
+        """Seconds (autopilot time) since the last usable vision pose arrived (inf: none)."""
+        return self.autopilot.t - self.autopilot.estimator.last_arrival
+
+    @property
+    def vision_samples(self) -> int:
+        """Vision poses accepted so far."""
+        return self.autopilot.estimator.samples
+
+    @property
+    def vision_ignored(self) -> int:
+        """Vision messages received but not used (unsupported frame or estimator type)."""
+        return self.autopilot.estimator.ignored
 
     # ------------------------------------------------------------------ sending
 
@@ -193,11 +304,14 @@ class SimVehicle:
         ap = self.autopilot
         ap.battery_drain = self.faults.battery_drain
         ap.step(dt)
+        self._record_truth()
         out = []
         t = ap.t
         for name, period in self._periods.items():
             if period > 0.0 and t >= self._due[name]:
-                out.append(self.build(name))
+                msg = self.build(name)
+                if msg is not None:  # a stream with nothing to say now
+                    out.append(msg)
                 nxt = self._due[name] + period
                 self._due[name] = nxt if nxt > t else t + period
         if ap.home_version != self._home_sent:
@@ -247,6 +361,11 @@ class SimVehicle:
             sp = _setpoint(msg)
             if sp is not None:
                 self.autopilot.offboard_setpoint(sp)
+        elif kind == "VISION_POSITION_ESTIMATE":
+            yaw = msg.yaw if math.isfinite(msg.yaw) else None
+            self.autopilot.vision_sample(None, (msg.x, msg.y, msg.z), yaw)
+        elif kind == "ODOMETRY":
+            self._odometry(msg)
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
                 self.send([self.mav.timesync_encode(int(self.autopilot.t * 1e9), msg.ts1)])
@@ -262,6 +381,24 @@ class SimVehicle:
             handle_param(self, msg)
         elif kind in MISSION_MESSAGES:
             handle_mission(self, msg)
+
+
+    def _odometry(self, msg) -> None:
+        ap = self.autopilot
+        if msg.estimator_type not in FUSED_ESTIMATORS:
+            ap.estimator.ignored += 1
+            if msg.estimator_type != mav.MAV_ESTIMATOR_TYPE_MOCAP:
+                ap.notify(mav.MAV_SEVERITY_CRITICAL,
+                          f"ODOMETRY: estimator_type {msg.estimator_type} unsupported")
+            return
+        pos = _odometry_position(msg)
+        if pos is None:
+            ap.estimator.ignored += 1
+            return
+        q = np.asarray(msg.q, dtype=np.float64)
+        yaw = (yaw_from_quat_ned(q) if np.all(np.isfinite(q)) and np.linalg.norm(q) > 0.5
+               else None)
+        ap.vision_sample(None, pos, yaw)
 
 
 def _setpoint(msg) -> Setpoint | None:

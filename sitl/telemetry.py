@@ -4,7 +4,13 @@ Each stream has PX4-like default rate for an offboard (onboard-mode) link; the g
 station may change rates with MAV_CMD_SET_MESSAGE_INTERVAL. SYS_STATUS carries the
 sensor bits MAVSDK 4 turns into its Health (gyro, accel, mag calibration from their
 health bits; global and local position from GPS present + healthy; armable from
-PREARM_CHECK healthy); HOME_POSITION gives is_home_position_ok.
+PREARM_CHECK healthy); HOME_POSITION gives is_home_position_ok. With vision as the
+position source the VISION_POSITION bit carries the local position (healthy while vision
+is fused; MAVSDK reads is_local_position_ok from it), GPS is present but not enabled (no
+global position: GLOBAL_POSITION_INT is not sent, as PX4 has none without GPS or a set
+origin), LOCAL_POSITION_NED only while the local position is valid (MAVSDK takes any
+LOCAL_POSITION_NED as "local position ok"), and position, velocity and attitude are the
+estimator's (sitl.estimator).
 """
 
 from __future__ import annotations
@@ -30,6 +36,9 @@ NEEDS_READY = (S.MAV_SYS_STATUS_SENSOR_GPS | S.MAV_SYS_STATUS_AHRS
                | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
                | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
 BATTERY = S.MAV_SYS_STATUS_SENSOR_BATTERY
+VISION = S.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+GPS = S.MAV_SYS_STATUS_SENSOR_GPS
+XY_CONTROL = S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
 PREARM = S.MAV_SYS_STATUS_PREARM_CHECK
 
 # PX4 v1.15.0 release: major << 24 | minor << 16 | patch << 8 | FIRMWARE_VERSION_TYPE_OFFICIAL
@@ -56,7 +65,7 @@ class Telemetry:
 
     def _attitude(self) -> tuple[float, float, float, float, float, float]:
         ap = self.ap
-        acc = enu_to_ned(ap.model.state[0, 3:6])
+        acc = enu_to_ned(ap.nav_acceleration)
         roll, pitch, yaw = euler_from_accel(acc, ap.yaw)
         t0, r0, p0 = self._att
         if ap.t > t0:
@@ -79,15 +88,21 @@ class Telemetry:
     def sys_status(self):
         ap = self.ap
         present = SENSORS | NEEDS_READY | BATTERY | PREARM
+        enabled = present
         health = SENSORS
         if ap.ready:
             health |= NEEDS_READY
+        if ap.vision_mode:
+            present |= VISION
+            enabled = present & ~GPS
+            health &= ~GPS
+            health = health | VISION if ap.position_ok else health & ~XY_CONTROL
         if ap.battery > ap.params["BAT_CRIT_THR"]:
             health |= BATTERY
         if ap.armed or ap.arming_denied() is None:
             health |= PREARM
         volts, amps = self._battery()
-        return self.mav.sys_status_encode(present, present, health, 250, int(volts * 1000),
+        return self.mav.sys_status_encode(present, enabled, health, 250, int(volts * 1000),
                                           int(amps * 100), int(round(ap.battery * 100)),
                                           0, 0, 0, 0, 0, 0)
 
@@ -127,12 +142,16 @@ class Telemetry:
         return self.mav.attitude_quaternion_encode(self._ms(), w, x, y, z, p, q, r)
 
     def local_position_ned(self):
-        x, y, z = self.ap.local_position
-        vx, vy, vz = enu_to_ned(self.ap.velocity)
+        if self.ap.vision_mode and not self.ap.position_ok:
+            return None  # PX4 sends it only while xy (and v_xy) are valid
+        x, y, z = self.ap.nav_local_position
+        vx, vy, vz = enu_to_ned(self.ap.nav_velocity)
         return self.mav.local_position_ned_encode(self._ms(), x, y, z, vx, vy, vz)
 
     def global_position_int(self):
         ap = self.ap
+        if ap.vision_mode:
+            return None
         lat, lon, alt = self.geo.to_geodetic(ap.position)
         vn, ve, vd = enu_to_ned(ap.velocity)
         hdg = int(round(math.degrees(ap.yaw) * 100)) % 36000
