@@ -153,6 +153,7 @@ class Recorder:
         self._last_scene = -math.inf
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self.messages = 0
+        self.tick_seconds: list[float] = []  # time each tick() took in the control loop
         self.dropped = 0
         self.error: str | None = None
         self._k = 0
@@ -198,6 +199,7 @@ class Recorder:
 
     def tick(self, now: float) -> None:
         """Snapshot the flight's last tick (call right after it)."""
+        t0 = time.perf_counter()
         f = self.flight
         s = f.state
         links = list(f.captures) + [f.target]
@@ -213,6 +215,7 @@ class Recorder:
         self._q.put(("tick", now, s.t, f.mode, s.positions, s.velocities, s.target,
                      s.target_velocity, s.out, s.active, s.min_sep_tick, s.captured,
                      s.capture_time, raw, timing, (float(p.r_l), float(p.r_x)), sent, tcmd))
+        self.tick_seconds.append(time.perf_counter() - t0)
 
     def event(self, e) -> None:
         self._q.put(("event", time.monotonic(), e.t, e.kind, e.text))
@@ -225,7 +228,10 @@ class Recorder:
         """Write what is queued, finish the file (summary, footer); returns the stats."""
         self._q.put(None)
         self._thread.join(timeout=30)
+        cost = np.array(self.tick_seconds or [math.nan]) * 1e3
         return {"path": str(self.path), "messages": self.messages,
+                "tick_cost_p50_ms": float(np.median(cost)),
+                "tick_cost_p99_ms": float(np.percentile(cost, 99)),
                 "bytes": self.path.stat().st_size if self.path.exists() else 0,
                 "error": self.error}
 

@@ -47,6 +47,9 @@ def test_recording_reads_back_what_the_flight_did(recorded_flight):
     # events, raw telemetry, the embedded configuration
     kinds = [k for _, k, _ in rec.events]
     assert "operator" in kinds and any("captured" in e for _, _, e in rec.events)
+    for c in rec.captures:  # every phase change is an event
+        assert any(e.startswith(f"{c}: pipeline -> captured") for _, _, e in rec.events)
+    assert any(k == "safety" and "separation filter" in e for _, k, e in rec.events)
     assert rec.armed.all() and {"OFFBOARD"} <= {m for row in rec.flight_mode for m in row}
     assert rec.config["safety"]["min_separation"] == pytest.approx(0.3)
     assert [v["name"] for v in rec.config["vehicles"]] == ["c1", "c2", "c3", "target"]

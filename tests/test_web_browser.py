@@ -45,7 +45,8 @@ class Sim:
         self.log = tmp / "sim.log"
         self.proc = subprocess.Popen(
             [str(SWARMCAP), "sim", "--duration", "300", "--port", str(free_port()), *args],
-            stdout=self.log.open("w"), stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+            stdout=self.log.open("w"), stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            cwd=tmp)  # its recording goes to tmp/recordings/
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
             m = re.search(r"web view: open (http://\S+)", self.log.read_text())
@@ -149,3 +150,47 @@ def test_remote_bind_disables_controls(tmp_path, browser):
         assert "Controls disabled" in page.content()
     finally:
         sim.close()
+
+
+def test_replay_in_browser(tmp_path, browser, recorded_flight):
+    """`swarmcap replay`: the live view's scene and panel with a timeline."""
+    log = tmp_path / "replay.log"
+    proc = subprocess.Popen([str(SWARMCAP), "replay", str(recorded_flight[0]), "--port",
+                             str(free_port()), "--duration", "120"], stdout=log.open("w"),
+                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 30
+        url = None
+        while url is None and time.monotonic() < deadline and proc.poll() is None:
+            m = re.search(r"replay: open (http://\S+)", log.read_text())
+            url = m.group(1) if m else None
+            time.sleep(0.2)
+        assert url, log.read_text()
+        page = browser.new_page(viewport={"width": 1400, "height": 850})
+        page.goto(url)
+        page.locator("canvas").first.wait_for(state="visible", timeout=20_000)
+        _wait_for(page, lambda: page.locator("tr[data-vehicle]").count() == 4, 20, "rows")
+        assert page.get_by_role("button", name="hold all").count() == 0  # no controls
+        _wait_for(page, lambda: "playing" in page.locator(".replay-time").inner_text(), 10,
+                  "playing")
+        # it plays: mission time advances, then pause stops it
+        _wait_for(page, lambda: float(re.search(r"t = ([\d.]+)", page.locator(
+            ".replay-time").inner_text()).group(1)) > 3.0, 20, "the replay to advance")
+        assert "OFFBOARD" in set(_modes(page).values()) | {"TAKEOFF"}
+        page.get_by_role("button", name="pause").click()
+        _wait_for(page, lambda: "paused" in page.locator(".replay-time").inner_text(), 10,
+                  "paused")
+        t1 = page.locator(".replay-time").inner_text()
+        page.wait_for_timeout(1000)
+        assert page.locator(".replay-time").inner_text() == t1
+        page.screenshot(path=str(tmp_path / "replay.png"))
+        out = os.environ.get("SWARMCAP_SCREENSHOT_DIR")
+        if out:
+            shutil.copy(tmp_path / "replay.png", Path(out) / "replay.png")
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
