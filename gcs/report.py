@@ -30,6 +30,9 @@ MAX_COLLISIONS_LISTED = 20
 # -- metrics ---------------------------------------------------------------------------------
 
 
+MAX_EVENTS = 200  # rows of the Markdown event table
+
+
 def timeline(rec: Recording) -> np.ndarray:
     """(K,) time of each tick, s: the mission time, or, where it restarts (several control
     runs in one recording), the first tick's plus the log-time offset."""
@@ -656,8 +659,11 @@ def markdown(rec: Recording, m: dict, images: list[tuple[str, str]]) -> str:
     out += ["", "## Events (mission time)", ""]
     if m["event_list"]:
         out += ["| t (s) | kind | event |", "|---:|---|---|"]
-        out += [f"| {_f(e['t_s'])} | {e['kind']} | {_cell(e['text'])} |"
-                for e in m["event_list"]]
+        shown = m["event_list"][:MAX_EVENTS]
+        out += [f"| {_f(e['t_s'])} | {e['kind']} | {_cell(e['text'])} |" for e in shown]
+        if len(m["event_list"]) > len(shown):
+            out += ["", f"... and {len(m['event_list']) - len(shown)} more (all of them are "
+                    "in metrics.json)"]
     else:
         out.append("none recorded")
     out += ["", "## Figures", ""]
