@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from conftest_sitl import free_udp_ports
@@ -19,6 +20,7 @@ from mavsdk.plugins.telemetry import FlightMode
 
 from gcs.flight import Flight
 from gcs.link import connect
+from gcs.recording import read_recording
 from gcs.run import sim_layout
 from mission.capture import LOST, gap_error
 from sitl.swarm import SimSwarm
@@ -111,11 +113,13 @@ def test_kill_all_needs_confirmation_and_reaches_every_vehicle():
         asyncio.run(go())
 
 
-def test_ctrl_c_lands_all_and_waits_for_disarm():
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+def test_ctrl_c_lands_all_and_waits_for_disarm(tmp_path):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1",
+           "PYTHONPATH": os.pathsep.join([str(Path(__file__).parents[1]),
+                                          os.environ.get("PYTHONPATH", "")])}
     p = subprocess.Popen([sys.executable, "-m", "gcs.cli", "sim", "--pursuers", "2",
                           "--headless"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         text=True, env=env)
+                         text=True, env=env, cwd=tmp_path)
     lines = []
     deadline = time.monotonic() + 60
     for line in p.stdout:
@@ -128,6 +132,11 @@ def test_ctrl_c_lands_all_and_waits_for_disarm():
     text = "".join(lines) + out
     assert p.returncode == 0, text
     assert "Ctrl-C: landing all" in text and "all disarmed" in text
+    # the run was recorded (by default, under recordings/), and the file was finished
+    (path,) = (tmp_path / "recordings").glob("sim-*.mcap")
+    rec = read_recording(path)
+    assert not rec.truncated and len(rec) > 50
+    assert any("Ctrl-C" in text for _, _, text in rec.events)
 
 
 def test_one_shared_port_vehicles_told_apart_by_system_id():
