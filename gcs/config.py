@@ -32,6 +32,27 @@ allowed range:
     method = "swarmcap"
     [mission.pipeline]
     v_e = 0.5
+
+    [mocap]                             # optional: motion capture as every vehicle's position
+    system = "vicon"                    # vicon, optitrack, qualisys, vrpn, mock, sim
+    host = "192.168.1.10"               # the mocap server (not for mock and sim)
+    axes = "zup"                        # the mocap's up axis: "zup" or "yup" (OptiTrack)
+    rate = 100.0                        # Hz: poses forwarded to each vehicle, >= 50
+    stale = 0.2                         # s unseen: the body is stale
+    lost = 0.5                          # s unseen: lost, its vehicle is held or landed
+    lost_action = "land"                # or "hold" (PX4 cannot hold without a position)
+    max_speed = 10.0                    # m/s: a faster jump is an outlier, rejected
+    noise = 0.002                       # m: position std sent as PX4's covariance
+    angle_noise = 0.02                  # rad: attitude std sent as covariance
+    message = "vision"                  # VISION_POSITION_ESTIMATE, or "odometry" (ODOMETRY)
+    latency = 0.0                       # s: the mocap's own latency (stamps, EKF2_EV_DELAY)
+    yaw = true                          # PX4 fuses the mocap's yaw (EKF2_EV_CTRL bit 3)
+    target_q = 1.0                      # m^2/s^3: the target filter's white acceleration
+    mock_bodies = "c1(0,0,0,1,0,0,0)"   # mock only: static bodies name(x,y,z,qw,qx,qy,qz);...
+
+With [mocap], a vehicle's rigid body is `body = "cf1"` in its [[vehicle]] table (default:
+its name); a target with target_mode = "observe" may then have no url and system_id: the
+ground station only sees it through the mocap.
 """
 
 from __future__ import annotations
@@ -46,6 +67,10 @@ from mission.params import from_dict as mission_from_dict
 
 ROLES = ("capture", "target")
 TARGET_MODES = ("fly", "observe")
+MOCAP_SYSTEMS = ("vicon", "optitrack", "qualisys", "vrpn", "mock", "sim")
+MOCAP_AXES = ("zup", "yup")
+LOST_ACTIONS = ("hold", "land")
+MOCAP_MESSAGES = ("vision", "odometry")
 
 
 class ConfigError(ValueError):
@@ -56,10 +81,40 @@ class ConfigError(ValueError):
 class VehicleConfig:
     name: str
     role: str
-    url: str
-    system_id: int
+    url: str | None  # None: no MAVLink link (a target only observed by mocap)
+    system_id: int | None
     origin: tuple[float, float, float] | str = (0.0, 0.0, 0.0)  # or "home"
     target_mode: str = "fly"
+    body: str | None = None  # mocap rigid-body name (None: the vehicle's name)
+
+    @property
+    def rigid_body(self) -> str:
+        return self.body or self.name
+
+    @property
+    def linked(self) -> bool:
+        return self.url is not None
+
+
+@dataclass(frozen=True)
+class MocapConfig:
+    """Motion capture: the source, the frame, the health limits and PX4's vision feed."""
+
+    system: str
+    host: str = ""
+    axes: str = "zup"
+    rate: float = 100.0
+    stale: float = 0.2
+    lost: float = 0.5
+    lost_action: str = "land"
+    max_speed: float = 10.0
+    noise: float = 0.002
+    angle_noise: float = 0.02
+    message: str = "vision"
+    latency: float = 0.0
+    yaw: bool = True
+    target_q: float = 1.0  # white-acceleration spectral density of the target filter
+    mock_bodies: str = ""
 
 
 @dataclass(frozen=True)
@@ -80,6 +135,12 @@ class GcsConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     mission: MissionParams = field(default_factory=MissionParams)
     world: tuple[float, float, float] | None = None  # lat deg, lon deg, alt m of the origin
+    mocap: MocapConfig | None = None
+
+    @property
+    def linked(self) -> tuple[VehicleConfig, ...]:
+        """The vehicles with a MAVLink link (an observed target may have none)."""
+        return tuple(v for v in self.vehicles if v.linked)
 
     @property
     def captures(self) -> list[VehicleConfig]:
@@ -112,35 +173,88 @@ def _vehicle(i: int, d: Any) -> VehicleConfig:
     p = f"vehicle[{i}]"
     if not isinstance(d, dict):
         raise _err(p, d, "must be a table")
-    known = {"name", "role", "url", "system_id", "origin", "target_mode"}
+    known = {"name", "role", "url", "system_id", "origin", "target_mode", "body"}
     for k in d:
         if k not in known:
             raise ConfigError(f"{p}.{k}: unknown key (allowed: {', '.join(sorted(known))})")
-    for k in ("name", "role", "url", "system_id"):
+    # An observed target (mocap sees it) may have no link: url and system_id both absent.
+    linkless = (d.get("role") == "target" and d.get("target_mode") == "observe"
+                and "url" not in d and "system_id" not in d)
+    for k in ("name", "role") + (() if linkless else ("url", "system_id")):
         if k not in d:
             raise ConfigError(f"{p}.{k}: missing")
-    name, role, url, sid = d["name"], d["role"], d["url"], d["system_id"]
+    name, role, url, sid = d["name"], d["role"], d.get("url"), d.get("system_id")
     if not isinstance(name, str) or not name:
         raise _err(f"{p}.name", name, "must be a non-empty string")
     if role not in ROLES:
         raise _err(f"{p}.role", role, f"must be one of {', '.join(ROLES)}")
-    if not isinstance(url, str) or "://" not in url:
+    if not linkless and (not isinstance(url, str) or "://" not in url):
         raise _err(f"{p}.url", url, "must be a MAVSDK URL such as udpin://0.0.0.0:14540")
-    if not isinstance(sid, int) or isinstance(sid, bool) or not 1 <= sid <= 255:
+    if not linkless and (not isinstance(sid, int) or isinstance(sid, bool)
+                         or not 1 <= sid <= 255):
         raise _err(f"{p}.system_id", sid, "must be an integer in [1, 255]")
     origin = d.get("origin", [0.0, 0.0, 0.0])
     origin = "home" if origin == "home" else _vec(f"{p}.origin", origin)
     mode = d.get("target_mode", "fly")
     if mode not in TARGET_MODES:
         raise _err(f"{p}.target_mode", mode, f"must be one of {', '.join(TARGET_MODES)}")
-    return VehicleConfig(name, role, url, sid, origin, mode)
+    body = d.get("body")
+    if body is not None and (not isinstance(body, str) or not body):
+        raise _err(f"{p}.body", body, "must be a non-empty string (the mocap rigid body)")
+    return VehicleConfig(name, role, url, sid, origin, mode, body)
+
+
+_MOCAP_LIMITS = {"rate": (50.0, 1000.0), "stale": (0.01, 5.0), "lost": (0.02, 10.0),
+                 "max_speed": (0.5, 100.0), "noise": (1e-5, 1.0), "angle_noise": (1e-4, 1.0),
+                 "latency": (0.0, 0.5), "target_q": (0.001, 1000.0)}
+_MOCAP_CHOICES = {"system": MOCAP_SYSTEMS, "axes": MOCAP_AXES, "lost_action": LOST_ACTIONS,
+                  "message": MOCAP_MESSAGES}
+
+
+def _mocap(m: Any) -> MocapConfig:
+    """The [mocap] table, validated: every refusal names the field and its range."""
+    if not isinstance(m, dict):
+        raise _err("mocap", m, "must be a table")
+    known = set(MocapConfig.__dataclass_fields__)
+    for k in m:
+        if k not in known:
+            raise ConfigError(f"mocap.{k}: unknown key (allowed: {', '.join(sorted(known))})")
+    if "system" not in m:
+        raise ConfigError(f"mocap.system: missing (one of {', '.join(MOCAP_SYSTEMS)})")
+    vals: dict[str, Any] = {}
+    for k, v in m.items():
+        if k in _MOCAP_CHOICES:
+            if v not in _MOCAP_CHOICES[k]:
+                raise _err(f"mocap.{k}", v, f"must be one of {', '.join(_MOCAP_CHOICES[k])}")
+            vals[k] = v
+        elif k in _MOCAP_LIMITS:
+            vals[k] = _number(f"mocap.{k}", v, *_MOCAP_LIMITS[k])
+        elif k == "yaw":
+            if not isinstance(v, bool):
+                raise _err("mocap.yaw", v, "must be true or false")
+            vals[k] = v
+        elif not isinstance(v, str):
+            raise _err(f"mocap.{k}", v, "must be a string")
+        else:
+            vals[k] = v
+    cfg = MocapConfig(**vals)
+    if cfg.system in ("vicon", "optitrack", "qualisys", "vrpn") and not cfg.host:
+        raise ConfigError(f"mocap.host: missing (the {cfg.system} server's address)")
+    if cfg.system == "mock" and not cfg.mock_bodies:
+        raise ConfigError("mocap.mock_bodies: missing (static bodies for the mock: "
+                          "name(x,y,z,qw,qx,qy,qz);...)")
+    if not cfg.stale < cfg.lost:
+        raise ConfigError(f"mocap.lost = {cfg.lost!r}: must be greater than mocap.stale "
+                          f"({cfg.stale!r})")
+    return cfg
 
 
 def from_dict(data: dict[str, Any]) -> GcsConfig:
     """A configuration from a parsed TOML table; ConfigError names what is wrong."""
     for k in data:
-        if k not in ("vehicle", "safety", "mission", "world"):
-            raise ConfigError(f"{k}: unknown key (allowed: vehicle, safety, mission, world)")
+        if k not in ("vehicle", "safety", "mission", "world", "mocap"):
+            raise ConfigError(f"{k}: unknown key (allowed: vehicle, safety, mission, world, "
+                              "mocap)")
     raw = data.get("vehicle", [])
     if not isinstance(raw, list) or not raw:
         raise ConfigError("vehicle: at least one [[vehicle]] table is needed")
@@ -149,6 +263,8 @@ def from_dict(data: dict[str, Any]) -> GcsConfig:
         seen: dict[Any, int] = {}
         for i, v in enumerate(vehicles):
             key = getattr(v, attr)
+            if key is None:
+                continue
             if key in seen:
                 raise ConfigError(f"vehicle[{i}].{attr} = {key!r}: duplicate of "
                                   f"vehicle[{seen[key]}]")
@@ -197,7 +313,27 @@ def from_dict(data: dict[str, Any]) -> GcsConfig:
         if v.origin == "home" and world is None:
             raise ConfigError(f"vehicle[{i}].origin = 'home': needs a [world] table (lat, "
                               "lon, alt of the world origin) to place the home position")
-    return GcsConfig(vehicles, safety, mission, world)
+    mocap = _mocap(data["mocap"]) if "mocap" in data else None
+    seen_body: dict[str, int] = {}
+    for i, v in enumerate(vehicles):
+        if not v.linked and mocap is None:
+            raise ConfigError(f"vehicle[{i}]: a target without url and system_id needs a "
+                              "[mocap] table (it is seen only through the mocap)")
+        if v.body is not None and mocap is None:
+            raise ConfigError(f"vehicle[{i}].body = {v.body!r}: needs a [mocap] table")
+        if mocap is not None:
+            # MAVLink's vision messages have no target: every vehicle on a link fuses
+            # every pose sent on it (gcs.mocap.connect_isolated).
+            same = [j for j, w in enumerate(vehicles[:i]) if v.linked and w.url == v.url]
+            if same:
+                raise ConfigError(f"vehicle[{i}].url = {v.url!r}: shared with vehicle"
+                                  f"[{same[0]}]; with [mocap] each vehicle needs its own "
+                                  "link (a vision pose reaches every vehicle on a link)")
+            if v.rigid_body in seen_body:
+                raise ConfigError(f"vehicle[{i}].body = {v.rigid_body!r}: duplicate of "
+                                  f"vehicle[{seen_body[v.rigid_body]}]")
+            seen_body[v.rigid_body] = i
+    return GcsConfig(vehicles, safety, mission, world, mocap)
 
 
 def load_config(path: str | Path) -> GcsConfig:

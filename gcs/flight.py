@@ -26,6 +26,7 @@ from mavsdk.plugins.telemetry import FlightMode
 from gcs.config import GcsConfig
 from gcs.link import VehicleLink
 from gcs.timing import LoopStats, Schedule
+from mission.capture import PHASE_NAMES
 from mission.evader import evader_command, target_kernel, waypoint_array
 from mission.step import Mission, StepOutput
 
@@ -48,7 +49,8 @@ class FlightState:
     target_velocity: np.ndarray | None = None
     out: StepOutput | None = None
     active: np.ndarray | None = None
-    min_separation: float = math.inf
+    min_separation: float = math.inf  # the whole flight's
+    min_sep_tick: float = math.inf  # this tick's closest pair (capture UAVs and target)
     captured: bool = False
     capture_time: float = math.nan
     events: list[Event] = field(default_factory=list)
@@ -61,13 +63,15 @@ class Flight:
         self.cfg = cfg
         self.links = links
         self.captures = [links[v.name] for v in cfg.captures]
-        self.target = links[cfg.target.name]
+        self.target = links.get(cfg.target.name)  # None: mocap only (gcs.mocap.attach_mocap)
         self.fly_target = cfg.target.target_mode == "fly"
         self.mission = Mission(cfg.mission, len(self.captures))
         self.stats = LoopStats(cfg.mission.dt)
         self.state = FlightState()
         self.mode = "idle"  # idle, flying, holding, landing, returning, killed
         self.excluded: set[str] = set()
+        self.faulted: set[str] = set()  # out of the mission after a fault (mocap lost)
+        self.mocap = None  # a gcs.mocap.MocapFusion, from gcs.mocap.attach_mocap
         self.filtered = 0  # pair corrections of the separation filter, whole flight
         self.log = log
         self._t0 = time.monotonic()
@@ -81,6 +85,8 @@ class Flight:
         self._tstate = np.array([cfg.mission.target.heading, 0.0])
         self._tcmd = np.zeros(3)
         self._go = asyncio.Event()
+        self.recorder = None  # a gcs.record.Recorder, when the flight is recorded
+        self._filter_window, self._filter_since = 0, 0.0
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -96,11 +102,32 @@ class Flight:
 
     # -- bookkeeping -----------------------------------------------------------------------
 
-    def event(self, kind: str, text: str) -> None:
+    def event(self, kind: str, text: str, quiet: bool = False) -> None:
+        """Log (unless quiet), keep and record an event."""
         e = Event(time.monotonic() - self._t0, kind, text)
         self.state.events.append(e)
-        if self.log:
+        if self.recorder is not None:
+            self.recorder.event(e)
+        if self.log and not quiet:
             self.log(f"[{e.t:7.2f} s] {kind}: {text}")
+
+    def _note_changes(self, t: float, out: StepOutput) -> None:
+        """Events for what changed this tick: phases, geofence holds, and (quietly, every
+        2 s at most) the separation filter's corrections."""
+        prev = self.state.out
+        if prev is not None:
+            for i in np.flatnonzero(prev.phase != out.phase):
+                self.event("phase", f"{self.captures[i].name}: {PHASE_NAMES[prev.phase[i]]} "
+                           f"-> {PHASE_NAMES[out.phase[i]]}", quiet=True)
+            if out.fenced and not prev.fenced:
+                self.event("safety", f"geofence holds {out.fenced} vehicle(s) at the fence")
+        self._filter_window += out.filtered
+        if self._filter_window and t - self._filter_since >= 2.0:
+            self.event("safety", f"separation filter corrected {self._filter_window} pair "
+                       f"commands in {t - self._filter_since:.1f} s", quiet=True)
+            self._filter_window, self._filter_since = 0, t
+        elif not self._filter_window:
+            self._filter_since = t
 
     def _flown(self) -> list[VehicleLink]:
         out = [c for c in self.captures if c.name not in self.excluded]
@@ -126,10 +153,16 @@ class Flight:
                 problems.append((link.name, f"no position for {link.age():.1f} s"))
             if not np.isfinite(link.origin).all():
                 problems.append((link.name, "origin from home: no home position yet"))
+        if self.mocap is not None:  # every flown body and the target's seen; EKF2's params
+            seen = [v.name for v in self._flown()] + [self.cfg.target.name]
+            problems += self.mocap.preflight(dict.fromkeys(seen))
         return problems
 
     async def wait_preflight(self, timeout: float = 20.0) -> list[tuple[str, str]]:
         deadline = time.monotonic() + timeout
+        if self.mocap is not None:  # EKF2's vision settings, written with --set-params
+            await self.mocap.check_params(self.links, [v.name for v in self._flown()],
+                                          write=self.mocap.set_params)
         while (problems := self.preflight()) and time.monotonic() < deadline:
             await asyncio.sleep(0.2)
         return problems
@@ -173,10 +206,13 @@ class Flight:
         vel = np.empty((n, 3))
         active = np.ones(n, bool)
         oldest = 0.0
+        if self.mocap is not None:  # health events; a lost body's vehicle joins faulted
+            self.mocap.tick(self, now)
         for i, c in enumerate(self.captures):
             age = c.age(now)
             pos[i], vel[i] = c.position, c.velocity
-            lost = (c.name in self.excluded or age > self.cfg.safety.link_timeout
+            lost = (c.name in self.excluded or c.name in self.faulted
+                    or age > self.cfg.safety.link_timeout
                     or not c.connected() or not np.isfinite(pos[i]).all())
             if lost:
                 active[i] = False
@@ -186,11 +222,15 @@ class Flight:
                 oldest = max(oldest, age)
         if self.state.active is not None:
             for i in np.flatnonzero(self.state.active & ~active):
-                self.event("link", f"{self.captures[i].name} left the mission (silent "
-                           f"{self.captures[i].age(now):.2f} s); re-assigning")
+                why = ("mocap lost" if self.captures[i].name in self.faulted
+                       else f"silent {self.captures[i].age(now):.2f} s")
+                self.event("link", f"{self.captures[i].name} left the mission ({why}); "
+                           "re-assigning")
             for i in np.flatnonzero(~self.state.active & active):
                 self.event("link", f"{self.captures[i].name} is back")
-        tpos, tvel = self.target.position, self.target.velocity
+        est = self.mocap.target_estimate(now) if self.mocap is not None else None
+        tpos, tvel = ((est[0], est[1]) if est is not None  # the target filter's, from mocap
+                      else (self.target.position, self.target.velocity))
         oldest = max(oldest, self.target.age(now))
         self.stats.telemetry_age.append(oldest)
         out = self.mission.step(t, pos, vel, tpos, tvel, active=active)
@@ -206,20 +246,22 @@ class Flight:
         allp = np.vstack([pos[active], tpos])
         if len(allp) > 1:
             d = np.linalg.norm(allp[:, None] - allp[None], axis=2)
-            s.min_separation = min(s.min_separation, float(d[np.triu_indices(len(allp), 1)].min()))
+            s.min_sep_tick = float(d[np.triu_indices(len(allp), 1)].min())
+            s.min_separation = min(s.min_separation, s.min_sep_tick)
         if out.captured and not s.captured:
             s.captured, s.capture_time = True, out.capture_time
             self.event("phase", f"target captured at {out.capture_time:.2f} s")
         self.filtered += out.filtered
+        self._note_changes(t, out)
         s.t, s.positions, s.velocities, s.target, s.target_velocity = t, pos, vel, tpos, tvel
         s.out, s.active = out, active
+        if self.recorder is not None:
+            self.recorder.tick(now)
 
     def status_line(self) -> str:
         s = self.state
         if s.out is None:
             return "no tick yet"
-        from mission.capture import PHASE_NAMES
-
         ph = ", ".join(f"{c.name} {PHASE_NAMES[p]}" for c, p in zip(self.captures, s.out.phase,
                                                                      strict=True))
         cap = f"captured at {s.capture_time:.1f} s" if s.captured else "not captured"
@@ -371,8 +413,11 @@ class Flight:
             "vehicles": len(self.links),
             "ticks": s["ticks"],
             "telemetry_age_p99_ms": s["telemetry_age_p99_ms"],
+            "compute_median_ms": s["compute_median_ms"],
             "compute_p99_ms": s["compute_p99_ms"],
             "safety_filter_corrections": self.filtered,
+            **({} if self.mocap is None else {"faulted": sorted(self.faulted),
+                                              **self.mocap.summary()}),
             "events": [f"{e.t:.2f} {e.kind}: {e.text}" for e in self.state.events],
         }
 

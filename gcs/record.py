@@ -48,6 +48,9 @@ MISSION, LOOP, EVENTS, TF, SCENE, MOCAP = "/mission", "/loop", "/events", "/tf",
 ROUND = 4  # decimals kept: 0.1 mm, 0.1 mm/s; compresses far better than full doubles
 
 
+_NAN3 = np.full(3, np.nan)
+
+
 def state_topic(name: str) -> str:
     return f"/vehicle/{name}/state"
 
@@ -144,8 +147,8 @@ class Recorder:
         self._w = Writer(self._fp, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile=PROFILE, library="swarmcap")
         self.flight = flight
-        self.names = [v.name for v in flight.captures] + [flight.target.name]
-        self.n = len(flight.captures)
+        self.names = [v.name for v in flight.cfg.captures] + [flight.cfg.target.name]
+        self.n = len(self.names) - 1
         self._mono0 = time.monotonic()
         self._wall0 = time.time_ns()
         self._flush_every = flush_every
@@ -203,8 +206,9 @@ class Recorder:
         f = self.flight
         s = f.state
         links = list(f.captures) + [f.target]
-        raw = [(v.pos_ned, v.vel_ned, v.origin, v.attitude, v.armed, v.flight_mode, v.battery,
-                v.connected(), v.age(now), v.local_ok, v.in_air) for v in links]
+        raw = [(getattr(v, "pos_ned", _NAN3), getattr(v, "vel_ned", _NAN3), v.origin,
+                v.attitude, v.armed, v.flight_mode, v.battery, v.connected(), v.age(now),
+                v.local_ok, v.in_air) for v in links]  # a mocap-only target has no NED
         st = f.stats
         timing = (st.lateness[-1] if st.lateness else math.nan,
                   st.compute[-1] if st.compute else math.nan,

@@ -192,7 +192,9 @@ async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
         mavsdk.destroy()
     summary = flight.summary()
     if recorder is not None:
-        summary["recording"] = str(recorder.path)
+        summary.update({"recording": rec["path"], "recording_bytes": rec["bytes"],
+                        "recording_tick_cost_p50_ms": rec["tick_cost_p50_ms"],
+                        "recording_tick_cost_p99_ms": rec["tick_cost_p99_ms"]})
     return summary
 
 

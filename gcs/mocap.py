@@ -1,0 +1,647 @@
+"""Motion capture: each vehicle's pose to its PX4, the mocap's health, the target's track.
+
+A background thread waits for mocap frames (`waitForNextFrame` blocks, releasing the GIL),
+converts every mapped rigid body to the world ENU frame (sitl.frames: the mocap's axes,
+"zup" or OptiTrack's "yup"), rejects jumps faster than `max_speed`, and forwards each
+vehicle's pose, in its local NED with a body-FRD attitude, through MAVSDK's synchronous
+mocap plugin (VISION_POSITION_ESTIMATE or ODOMETRY, with covariance and the capture time),
+at up to `rate` Hz per vehicle. The control loop never waits on it: it reads the latest
+state under a short lock and calls `tick` once per control tick for the health checks
+(stale after `stale` s unseen, lost after `lost` s: that vehicle is held or landed and
+leaves the mission). The target's rigid body feeds a constant-velocity Kalman filter
+(mission.tracking) whose estimate, predicted to the tick, is the mission's target.
+
+Timestamps: a frame's capture time is its arrival (time.monotonic) less the configured
+mocap latency, passed as time_usec in microseconds of that clock. Whether it reaches PX4
+in the autopilot's time depends on a converged TIMESYNC (MAVSDK 4 as measured with our
+simulated vehicles does none, and PX4 then stamps a vision sample with its arrival), so
+EKF2_EV_DELAY must carry the mocap + link latency: gcs/ekf.py checks it at pre-flight.
+
+Sources are libmotioncapture's (vicon, optitrack, qualisys, vrpn, mock) or, for
+`swarmcap sim --mocap`, the simulator's `sitl.mocap_sim.SimMocap`, which has the same
+interface (waitForNextFrame(), rigidBodies).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import dataclasses
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from gcs.config import GcsConfig, MocapConfig, VehicleConfig
+from mission.tracking import TargetFilter
+from sitl.frames import (
+    enu_to_ned,
+    euler_from_quat_ned,
+    mocap_to_enu,
+    quat_enu_flu_to_ned_frd,
+    quat_mocap_to_enu,
+)
+
+MIN_FORWARD_HZ = 50.0  # PX4's vision fusion wants >= 50 Hz per vehicle (the issue's bound)
+JUMP_SLACK = 0.05  # m: allowed beyond max_speed * dt (noise, frame-time jitter)
+OUTLIER_EVENT_EVERY = 1.0  # s: at most one outlier event per body this often
+SEND_FAIL_EVENT = 1.0  # s of failing sends in a row before an event
+STATES = ("unseen", "ok", "stale", "lost")
+_COV_DIAG = (0, 6, 11, 15, 18, 20)  # diagonal of a 6x6 upper triangle, row-major (21)
+
+
+class MocapError(RuntimeError):
+    """The mocap source could not be opened or used; the message says which."""
+
+
+def open_source(cfg: MocapConfig, sim=None):
+    """The frame source of `cfg`: a libmotioncapture connection, or `sim` (a SimMocap)
+    for system "sim"."""
+    if cfg.system == "sim":
+        if sim is None:
+            raise MocapError("mocap.system = 'sim': the simulated mocap exists only in "
+                             "`swarmcap sim --mocap`")
+        return sim
+    import motioncapture
+
+    opts = {"rigid_bodies": cfg.mock_bodies} if cfg.system == "mock" else {"hostname": cfg.host}
+    try:
+        return motioncapture.connect(cfg.system, opts)
+    except RuntimeError as e:
+        where = "" if cfg.system == "mock" else f" at {cfg.host}"
+        raise MocapError(f"mocap: cannot connect to {cfg.system}{where}: {e}") from None
+
+
+class _Instances:
+    """Several MAVSDK instances, destroyed as one (what gcs.link.connect returns one of)."""
+
+    def __init__(self, items) -> None:
+        self.items = list(items)
+
+    def destroy(self) -> None:
+        for m in self.items:
+            m.destroy()
+
+
+async def connect_isolated(cfg: GcsConfig, timeout: float = 15.0):
+    """gcs.link.connect with one MAVSDK instance per URL: (instances, {name: VehicleLink}).
+
+    MAVSDK sends a message without a target system (VISION_POSITION_ESTIMATE, ODOMETRY:
+    MAVLink gives them none) on every connection of its instance, and PX4 fuses a vision
+    pose from any sender: with one instance for the swarm every vehicle would fuse every
+    vehicle's pose (measured: each simulated vehicle received 4 poses per frame, flew on
+    the last one, and drifted metres away). One instance per link keeps each pose on its
+    vehicle's link (the configuration refuses mocap vehicles sharing a URL)."""
+    from gcs.link import LinkError, connect
+
+    groups: dict[str, list[VehicleConfig]] = {}
+    for v in cfg.vehicles:
+        groups.setdefault(v.url, []).append(v)
+    done = await asyncio.gather(*(connect(dataclasses.replace(cfg, vehicles=tuple(vs)),
+                                          timeout) for vs in groups.values()),
+                                return_exceptions=True)
+    errors = [e for e in done if isinstance(e, BaseException)]
+    if errors:
+        for d in done:
+            if not isinstance(d, BaseException):
+                d[0].destroy()
+        if all(isinstance(e, LinkError) for e in errors):
+            raise LinkError("; ".join(str(e) for e in errors))
+        raise errors[0]
+    links = {}
+    for _, ls in done:
+        links.update(ls)
+    return _Instances(m for m, _ in done), links
+
+
+def pose_covariance(pos_std: float, angle_std: float) -> list[float]:
+    """The 21-entry upper triangle (x, y, z, roll, pitch, yaw) with a diagonal covariance."""
+    cov = [0.0] * 21
+    for k, i in enumerate(_COV_DIAG):
+        cov[i] = (pos_std if k < 3 else angle_std) ** 2
+    return cov
+
+
+class MavsdkSink:
+    """One vehicle's mocap feed: MAVSDK's synchronous mocap plugin (callable from the mocap
+    thread; a send is a non-blocking MAVLink message)."""
+
+    def __init__(self, system, cfg: MocapConfig) -> None:
+        from mavsdk.plugins.mocap import Mocap
+
+        self._plugin = Mocap(system._system)
+        self._odometry = cfg.message == "odometry"
+        self._cov = pose_covariance(cfg.noise, cfg.angle_noise)
+
+    def send(self, time_usec: int, pos_ned: np.ndarray, q_ned_frd: np.ndarray,
+             reset_counter: int) -> None:
+        from mavsdk.plugins import mocap as m
+
+        pos = m.PositionBody(float(pos_ned[0]), float(pos_ned[1]), float(pos_ned[2]))
+        cov = m.Covariance(self._cov)
+        if self._odometry:
+            # LOCAL_FRD (PX4 refuses MOCAP_NED) and estimator VISION: PX4 routes MOCAP
+            # odometry to vehicle_mocap_odometry, which EKF2 does not fuse.
+            nan = math.nan
+            msg = m.Odometry(time_usec, m.Odometry.MavFrame.LOCAL_FRD, pos,
+                             m.Quaternion(*(float(c) for c in q_ned_frd)),
+                             m.SpeedBody(nan, nan, nan), m.AngularVelocityBody(nan, nan, nan),
+                             cov, m.Covariance([nan]), reset_counter,
+                             m.Odometry.MavEstimatorType.VISION, 100)
+            self._plugin.set_odometry(msg)
+        else:
+            roll, pitch, yaw = euler_from_quat_ned(q_ned_frd)
+            self._plugin.set_vision_position_estimate(m.VisionPositionEstimate(
+                time_usec, pos, m.AngleBody(roll, pitch, yaw), cov, reset_counter))
+
+    def close(self) -> None:
+        try:
+            self._plugin.destroy()
+        except Exception:  # noqa: BLE001 (best effort at shutdown)
+            pass
+
+
+@dataclass
+class BodyTrack:
+    """One rigid body: its last accepted pose (world ENU, body FLU) and its health."""
+
+    name: str
+    vehicle: str | None
+    t: float = -math.inf  # monotonic arrival of the last accepted pose
+    pos: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    quat: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    frames: int = 0  # accepted
+    outliers: int = 0
+    reset_counter: int = 0  # +1 at each re-acquisition after lost (PX4 resets its offset)
+    state: str = "unseen"  # as last reported by tick()
+    max_gap: float = 0.0  # s, longest interval between accepted poses
+    # forwarding
+    sink: Any = None
+    origin: Callable[[], np.ndarray] | None = None
+    next_send: float = -math.inf
+    sent: int = 0
+    send_errors: int = 0
+    fail_since: float | None = None  # first of the current run of failed sends
+    fail_reported: bool = False
+    last_outlier_event: float = -math.inf
+    outliers_unreported: int = 0
+
+
+class MocapFusion:
+    """The mocap path: frames in (a thread), poses out to PX4, health and target to the loop.
+
+    bodies: rigid-body name -> vehicle name, every body of interest; target_body: the body
+    whose fixes feed the target filter. `attach` a sink to forward a body's pose to its
+    vehicle. `on_frame(t, {body: (pos_enu, quat_wxyz)})` sees every frame (the recorder).
+    """
+
+    def __init__(self, cfg: MocapConfig, source, bodies: Mapping[str, str],
+                 target_body: str | None = None, clock: Callable[[], float] = time.monotonic
+                 ) -> None:
+        self.cfg = cfg
+        self.source = source
+        self.clock = clock
+        self.tracks = {b: BodyTrack(b, v) for b, v in bodies.items()}
+        self.by_vehicle = {v: b for b, v in bodies.items()}
+        self.target_body = target_body
+        self.filter = TargetFilter(q=cfg.target_q, r=max(cfg.noise, 1e-4))
+        self.on_frame: Callable[[float, dict], None] | None = None
+        self.param_problems: list[tuple[str, str]] = []
+        self.set_params = False
+        self.notify: Callable[[str, str], None] = lambda kind, text: None  # flight.event
+        self._lock = threading.Lock()
+        self._events: collections.deque[tuple[str, str]] = collections.deque(maxlen=1000)
+        self._frame_times: collections.deque[float] = collections.deque(maxlen=400)
+        self._latency: collections.deque[float] = collections.deque(maxlen=20000)
+        self._forward: collections.deque[float] = collections.deque(maxlen=20000)
+        self._process: collections.deque[float] = collections.deque(maxlen=20000)
+        self.frames = 0
+        self.errors = 0
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._tasks: set[asyncio.Task] = set()
+
+    @classmethod
+    def from_config(cls, cfg: GcsConfig, source, **kw) -> MocapFusion:
+        """Every vehicle's rigid body (config `body`, default its name); the target's feeds
+        the filter."""
+        if cfg.mocap is None:
+            raise MocapError("no [mocap] table in the configuration")
+        bodies = {v.rigid_body: v.name for v in cfg.vehicles}
+        return cls(cfg.mocap, source, bodies, cfg.target.rigid_body, **kw)
+
+    # -- wiring ---------------------------------------------------------------------------
+
+    def attach(self, vehicle: str, sink, origin: Callable[[], np.ndarray]) -> None:
+        """Forward `vehicle`'s body through `sink` (send(time_usec, pos_ned, q_ned_frd,
+        reset_counter)), in its local NED about origin() (world ENU)."""
+        tr = self.tracks[self.by_vehicle[vehicle]]
+        tr.sink, tr.origin = sink, origin
+
+    def start(self) -> MocapFusion:
+        if self._thread is not None and self._thread.is_alive():
+            return self
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="swarmcap-mocap", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """End the thread (a source that never returns a frame is left behind, daemon),
+        then close the sinks."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            if self._thread.is_alive():
+                self._events.append(("fault", "mocap: source blocked at stop"))
+            else:
+                self._thread = None
+        for tr in self.tracks.values():
+            if tr.sink is not None and hasattr(tr.sink, "close"):
+                tr.sink.close()
+            tr.sink = None
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.source.waitForNextFrame()
+                t = self.clock()
+                bodies = self.source.rigidBodies
+            except Exception as e:  # noqa: BLE001 (a source's own error types)
+                self.errors += 1
+                self._events.append(("fault", f"mocap: source error: {e}"))
+                self._stop.wait(0.1)
+                continue
+            if self._stop.is_set():
+                break
+            self.process(t, bodies)
+
+    # -- one frame (the mocap thread; tests call it directly) -------------------------------
+
+    def process(self, t: float, bodies: Mapping[str, Any]) -> None:
+        """One frame received at monotonic time t: {name: RigidBody (.position (3,) in mocap
+        axes, .rotation .w .x .y .z)}. The frame's bodies are converted together (the
+        conversions broadcast), which keeps a frame of 5 bodies near 0.2 ms."""
+        t_in = time.perf_counter()
+        c = self.cfg
+        t_capture = t - c.latency
+        self.frames += 1
+        self._frame_times.append(t)
+        names, pm, qm = [], [], []
+        for name, rb in bodies.items():
+            if name not in self.tracks:
+                continue
+            q = rb.rotation
+            p = rb.position
+            qq = (q.w, q.x, q.y, q.z)
+            if not (all(math.isfinite(x) for x in p) and all(math.isfinite(x) for x in qq)) \
+                    or abs(qq[0]) + abs(qq[1]) + abs(qq[2]) + abs(qq[3]) < 1e-9:
+                continue  # occluded: some SDKs report NaN or a zero quaternion
+            names.append(name)
+            pm.append(p)
+            qm.append(qq)
+        poses = {}
+        if names:
+            P = mocap_to_enu(np.asarray(pm, dtype=np.float64), c.axes)
+            Q = quat_mocap_to_enu(np.asarray(qm, dtype=np.float64), c.axes)
+            out = []
+            for i, name in enumerate(names):
+                tr = self.tracks[name]
+                p, qe = P[i], Q[i]
+                poses[name] = (p, qe)
+                gap = t - tr.t
+                if gap < c.lost:
+                    jump = math.dist(p, tr.pos)
+                    if jump > c.max_speed * gap + JUMP_SLACK:
+                        self._outlier(tr, t, jump, gap)
+                        continue
+                elif tr.frames:
+                    tr.reset_counter += 1  # re-acquired after lost: a new track
+                if tr.frames:
+                    tr.max_gap = max(tr.max_gap, gap)
+                with self._lock:
+                    tr.pos, tr.quat, tr.t = p, qe, t
+                    tr.frames += 1
+                    if name == self.target_body:
+                        if gap >= c.lost:
+                            self.filter.reset()
+                        self.filter.update(t_capture, p)
+                if tr.sink is not None and t >= tr.next_send - 0.5 / c.rate:
+                    origin = tr.origin()
+                    if np.isfinite(origin).all():  # origin from home: not known yet
+                        out.append((tr, p - origin, qe))
+            if out:
+                ned = enu_to_ned(np.array([o[1] for o in out]))
+                frd = quat_enu_flu_to_ned_frd(np.array([o[2] for o in out]))
+                for k, (tr, _, _) in enumerate(out):
+                    self._send(tr, t, t_capture, ned[k], frd[k])
+        if self.on_frame is not None:
+            try:
+                self.on_frame(t, poses)
+            except Exception as e:  # noqa: BLE001 (the recorder must not stop the feed)
+                self._events.append(("fault", f"mocap: frame recorder failed: {e}"))
+                self.on_frame = None
+        self._process.append(time.perf_counter() - t_in)
+
+    def _outlier(self, tr: BodyTrack, t: float, jump: float, gap: float) -> None:
+        tr.outliers += 1
+        tr.outliers_unreported += 1
+        if t - tr.last_outlier_event >= OUTLIER_EVENT_EVERY:
+            n = tr.outliers_unreported
+            self._events.append((
+                "fault", f"mocap: {tr.name}: {n} outlier{'s' if n > 1 else ''} rejected (jump "
+                f"{jump:.2f} m in {gap * 1000:.0f} ms, beyond {self.cfg.max_speed:g} m/s)"))
+            tr.last_outlier_event = t
+            tr.outliers_unreported = 0
+
+    def _send(self, tr: BodyTrack, t: float, t_capture: float, ned: np.ndarray,
+              q_frd: np.ndarray) -> None:
+        try:
+            tr.sink.send(int(t_capture * 1e6), ned, q_frd, tr.reset_counter % 256)
+        except Exception as e:  # noqa: BLE001 (MAVSDK's MocapError: no system, ...)
+            # MAVSDK refuses (NO_SYSTEM) until its time sync with the vehicle is up: an
+            # event only once sends have failed for SEND_FAIL_EVENT s in a row.
+            tr.send_errors += 1
+            if tr.fail_since is None:
+                tr.fail_since = t
+            elif t - tr.fail_since > SEND_FAIL_EVENT and not tr.fail_reported:
+                tr.fail_reported = True
+                self._events.append(("fault", f"mocap: {tr.vehicle}: sends failing for "
+                                     f"{t - tr.fail_since:.1f} s: {e}"))
+            return
+        if tr.fail_since is not None:
+            if tr.fail_reported:
+                self._events.append(("fault", f"mocap: {tr.vehicle}: sends resumed"))
+            tr.fail_since, tr.fail_reported = None, False
+        done = self.clock()
+        tr.sent += 1
+        tr.next_send = max(tr.next_send + 1.0 / self.cfg.rate, t - 1.0 / self.cfg.rate)
+        self._latency.append(done - t_capture)
+        self._forward.append(done - t)
+
+    # -- the loop's side -------------------------------------------------------------------
+
+    def age(self, body: str, now: float | None = None) -> float:
+        """Seconds since `body`'s last accepted pose (inf: never)."""
+        return (self.clock() if now is None else now) - self.tracks[body].t
+
+    def state_of(self, body: str, now: float | None = None) -> str:
+        tr = self.tracks[body]
+        if tr.frames == 0:
+            return "unseen"
+        age = self.age(body, now)
+        return "ok" if age <= self.cfg.stale else "stale" if age <= self.cfg.lost else "lost"
+
+    def pose(self, body: str) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """(arrival time, world ENU position, body-FLU quaternion) of the last accepted
+        pose, or None."""
+        tr = self.tracks[body]
+        with self._lock:
+            return None if tr.frames == 0 else (tr.t, tr.pos.copy(), tr.quat.copy())
+
+    def target_estimate(self, now: float | None = None):
+        """(position (3,), velocity (3,), covariance (6, 6)) of the target predicted to
+        `now`, or None before its first fix. Once lost, the estimate stops where the track
+        was at `lost` and the velocity is zero (the ring waits there)."""
+        if self.target_body is None:
+            return None
+        now = self.clock() if now is None else now
+        with self._lock:
+            if not self.filter.started:
+                return None
+            tr = self.tracks[self.target_body]
+            if now - tr.t > self.cfg.lost:
+                p, _, cov = self.filter.estimate(tr.t + self.cfg.lost - self.cfg.latency)
+                return p, np.zeros(3), cov
+            return self.filter.estimate(now)
+
+    def events(self) -> list[tuple[str, str]]:
+        """Events of the mocap thread since the last call."""
+        out = []
+        while self._events:
+            out.append(self._events.popleft())
+        return out
+
+    def transitions(self, now: float) -> list[tuple[str, str, str]]:
+        """(body, old state, new state) of every body whose state changed since the last
+        call; "unseen" bodies stay quiet."""
+        out = []
+        for name, tr in self.tracks.items():
+            st = self.state_of(name, now)
+            if st != tr.state:
+                out.append((name, tr.state, st))
+                tr.state = st
+        return out
+
+    def tick(self, flight, now: float) -> None:
+        """Once per control tick (the event loop): log the thread's events and the state
+        changes as "fault" events; a flown vehicle whose body is lost is held or landed
+        (`lost_action`) and leaves the mission (flight.faulted)."""
+        for kind, text in self.events():
+            flight.event(kind, text)
+        flown = {v.name for v in flight._flown()}
+        for body, old, new in self.transitions(now):
+            tr = self.tracks[body]
+            who = tr.vehicle or body
+            if new == "stale":
+                flight.event("fault", f"mocap: {who} stale (body {body} unseen "
+                             f"{self.age(body, now):.2f} s)")
+            elif new == "lost":
+                action = self.cfg.lost_action if who in flown else None
+                flight.event("fault", f"mocap: {who} lost (body {body} unseen "
+                             f"{self.age(body, now):.2f} s)"
+                             + (f": {action} {who}, out of the mission" if action else ""))
+                if action and flight.mode in ("flying", "holding"):
+                    flight.faulted.add(who)
+                    link = flight.links.get(who)
+                    if link is not None:
+                        self._spawn(_safe_action(link, action, flight))
+            elif new == "ok" and old in ("stale", "lost"):
+                flight.event("fault", f"mocap: {who} seen again"
+                             + (" (stays out of the mission)" if who in flight.faulted else ""))
+
+    def _spawn(self, coro) -> None:
+        task = asyncio.get_running_loop().create_task(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    # -- pre-flight ------------------------------------------------------------------------
+
+    def preflight(self, names, now: float | None = None) -> list[tuple[str, str]]:
+        """(vehicle, problem) for each of `names` (vehicle names) whose body is not seen
+        now, the mocap's frame rate below MIN_FORWARD_HZ, and param_problems."""
+        now = self.clock() if now is None else now
+        problems = []
+        for v in names:
+            b = self.by_vehicle.get(v)
+            if b is None:
+                continue
+            st = self.state_of(b, now)
+            if st != "ok":
+                age = self.age(b, now)
+                problems.append((v, f"mocap body {b!r} " + ("never seen" if st == "unseen"
+                                                            else f"unseen {age:.1f} s")))
+        hz = self.frame_rate(now)
+        if self.frames and hz < MIN_FORWARD_HZ:
+            problems.append(("mocap", f"frame rate {hz:.0f} Hz below {MIN_FORWARD_HZ:g} Hz"))
+        return problems + self.param_problems
+
+    async def check_params(self, links, names, write: bool = False,
+                           settle: float = 1.0) -> list[tuple[str, str]]:
+        """EKF2's vision settings on the vehicles `names` of `links`, compared with
+        gcs.ekf.mocap_rules (after up to `settle` s of frames to measure the latency);
+        with write, mismatches are written. Sets and returns param_problems."""
+        from gcs.ekf import check_vehicles, mocap_rules
+
+        deadline = time.monotonic() + settle
+        while len(self._forward) < 50 and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        rules = mocap_rules(self.cfg, self._median(self._forward))
+        wrote: list[tuple[str, str, float, float]] = []
+        found = await check_vehicles(links, rules, write=write, names=set(names), wrote=wrote)
+        for vehicle, name, old, new in wrote:
+            self.notify("operator", f"--set-params: {vehicle} {name} {old:g} -> {new:g}"
+                        + (" (PX4 applies it after a reboot)" if name == "EKF2_EV_DELAY"
+                           else ""))
+        self.param_problems = [(m.vehicle, m.text()) for m in found]
+        return self.param_problems
+
+    # -- results ---------------------------------------------------------------------------
+
+    def frame_rate(self, now: float | None = None) -> float:
+        """Hz over the last frames (0 when none in the last second)."""
+        ft = list(self._frame_times)
+        now = self.clock() if now is None else now
+        if len(ft) < 2 or now - ft[-1] > 1.0:
+            return 0.0
+        return (len(ft) - 1) / (ft[-1] - ft[0])
+
+    @staticmethod
+    def _median(d) -> float:
+        return float(np.median(d)) if d else 0.0
+
+    @staticmethod
+    def _p99(d) -> float | None:
+        return float(np.percentile(np.fromiter(d, float), 99)) * 1000 if d else None
+
+    def summary(self, now: float | None = None) -> dict[str, Any]:
+        """The flight summary's mocap keys."""
+        now = self.clock() if now is None else now
+        lat = np.fromiter(self._latency, float) * 1000
+        sent = [tr for tr in self.tracks.values() if tr.sink is not None or tr.sent]
+        span = (self._frame_times[-1] - self._frame_times[0]) if len(self._frame_times) > 1 \
+            else 0.0
+        return {
+            "mocap_frames": self.frames,
+            "mocap_frame_rate_hz": round(self.frame_rate(now), 1),
+            "mocap_latency_p50_ms": round(float(np.median(lat)), 3) if len(lat) else None,
+            "mocap_latency_p99_ms": round(float(np.percentile(lat, 99)), 3) if len(lat)
+            else None,
+            "mocap_forward_p99_ms": _round(self._p99(self._forward)),
+            "mocap_process_p99_ms": _round(self._p99(self._process)),
+            "mocap_sent_per_vehicle": {tr.vehicle: tr.sent for tr in sent},
+            "mocap_window_s": round(span, 2),
+            "mocap_outliers": {tr.name: tr.outliers for tr in self.tracks.values()},
+            "mocap_max_gap_ms": {tr.name: round(tr.max_gap * 1000, 1)
+                                 for tr in self.tracks.values()},
+            "mocap_age_ms": {tr.name: (round(max(0.0, self.age(tr.name, now)) * 1000, 1)
+                                       if tr.frames
+                                       else None) for tr in self.tracks.values()},
+            "mocap_state": {tr.name: self.state_of(tr.name, now) for tr in self.tracks.values()},
+            "mocap_send_errors": sum(tr.send_errors for tr in self.tracks.values()),
+        }
+
+
+def _round(x: float | None) -> float | None:
+    return None if x is None else round(x, 3)
+
+
+async def _safe_action(link, action: str, flight) -> None:
+    """Zero setpoint, then PX4's Hold or Land for one vehicle; a failure is an event."""
+    try:
+        link.send_velocity(np.zeros(3))
+        call = link.action.hold if action == "hold" else link.action.land
+        for i in range(3):
+            try:
+                await call()
+                return
+            except Exception:  # noqa: BLE001 (MAVSDK's ActionError)
+                if i == 2:
+                    raise
+                await asyncio.sleep(0.3)
+    except Exception as e:  # noqa: BLE001
+        flight.event("fault", f"mocap: {link.name}: {action} failed ({e})")
+
+
+class ObservedTarget:
+    """A target without a link, as the mocap sees it: what the loop and the view read of
+    a VehicleLink (position, velocity, attitude, age, ...), from the target filter."""
+
+    def __init__(self, fusion: MocapFusion, cfg: VehicleConfig) -> None:
+        from mavsdk.plugins.telemetry import FlightMode
+
+        self.fusion = fusion
+        self.cfg = cfg
+        self.name = cfg.name
+        self.body = cfg.rigid_body
+        self.origin = np.zeros(3)
+        self.armed = False
+        self.in_air = False
+        self.flight_mode = FlightMode.UNKNOWN
+        self.battery = math.nan
+        self.local_ok = True
+        self.armable = False
+
+    @property
+    def position(self) -> np.ndarray:
+        est = self.fusion.target_estimate()
+        return np.full(3, np.nan) if est is None else est[0]
+
+    @property
+    def velocity(self) -> np.ndarray:
+        est = self.fusion.target_estimate()
+        return np.zeros(3) if est is None else est[1]
+
+    @property
+    def attitude(self) -> np.ndarray:
+        """Body FRD in NED (w, x, y, z), as VehicleLink.attitude."""
+        pose = self.fusion.pose(self.body)
+        return np.array([1.0, 0, 0, 0]) if pose is None else quat_enu_flu_to_ned_frd(pose[2])
+
+    def age(self, now: float | None = None) -> float:
+        return self.fusion.age(self.body, now)
+
+    def connected(self) -> bool:
+        return self.fusion.state_of(self.body) in ("ok", "stale")
+
+    def close(self) -> None:
+        pass
+
+
+def attach_mocap(flight, fusion: MocapFusion) -> MocapFusion:
+    """Hook `fusion` into `flight`: every vehicle we fly gets its pose through its own
+    MAVSDK mocap plugin; a target without a link is the mocap's (ObservedTarget); every
+    frame goes to flight.recorder.mocap(t, poses) when the flight records."""
+    cfg = flight.cfg
+    flight.mocap = fusion
+    if flight.target is None:
+        flight.target = ObservedTarget(fusion, cfg.target)
+    for v in cfg.vehicles:
+        link = flight.links.get(v.name)
+        if link is None or (v.role == "target" and v.target_mode != "fly"):
+            continue
+        fusion.attach(v.name, MavsdkSink(link.system, fusion.cfg),
+                      lambda link=link: link.origin)
+
+    def record(t: float, poses: dict) -> None:
+        rec = getattr(flight, "recorder", None)
+        if rec is not None:
+            rec.mocap(t, poses)
+
+    fusion.on_frame = record
+    fusion.notify = flight.event
+    return fusion

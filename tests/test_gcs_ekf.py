@@ -1,0 +1,65 @@
+"""EKF2's vision parameters (gcs.ekf): the rules, and the check and fix over MAVLink on
+simulated vehicles (PX4's parameter protocol through MAVSDK's param plugin)."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+from conftest_sitl import free_udp_ports
+
+from gcs.config import MocapConfig
+from gcs.ekf import EV_HPOS, EV_VEL, EV_VPOS, EV_YAW, ParamRule, check_vehicles, mocap_rules
+from gcs.link import connect
+from gcs.run import sim_layout
+from sitl.swarm import SimSwarm
+
+
+def test_rules_follow_the_config():
+    rules = {r.name: r for r in mocap_rules(MocapConfig(system="sim", latency=0.02), 0.001)}
+    ev = rules["EKF2_EV_CTRL"]
+    assert ev.want == EV_HPOS | EV_VPOS | EV_YAW and ev.check == "bits"
+    assert ev.ok(EV_HPOS | EV_VPOS | EV_YAW | EV_VEL) and not ev.ok(EV_HPOS | EV_VPOS)
+    assert ev.fixed(EV_VEL) == EV_HPOS | EV_VPOS | EV_YAW | EV_VEL  # other bits kept
+    assert rules["EKF2_HGT_REF"].want == 3 and rules["EKF2_GPS_CTRL"].want == 0
+    d = rules["EKF2_EV_DELAY"]
+    assert d.want == 21.0 and d.ok(15.0) and not d.ok(40.0)
+    no_yaw = {r.name: r for r in mocap_rules(MocapConfig(system="sim", yaw=False))}
+    assert no_yaw["EKF2_EV_CTRL"].want == EV_HPOS | EV_VPOS
+    assert no_yaw["EKF2_EV_DELAY"].tolerance == 5.0
+
+
+def test_mismatches_reported_then_fixed_on_simulated_vehicles():
+    ports = free_udp_ports(2)
+    cfg, specs = sim_layout(1, ports=ports)
+    # c1 as it boots (GPS, baro height, no vision); the target already set for vision.
+    vision = {"EKF2_GPS_CTRL": 0, "EKF2_EV_CTRL": 11, "EKF2_HGT_REF": 3, "EKF2_EV_DELAY": 20.0}
+    specs[1] = type(specs[1])(**{**specs[1].__dict__, "params": vision})
+    rules = mocap_rules(MocapConfig(system="sim", latency=0.02))
+
+    async def go():
+        gcs, links = await connect(cfg)
+        try:
+            found = await check_vehicles(links, rules)
+            assert {m.vehicle for m in found} == {"c1"}
+            assert {m.rule.name: m.value for m in found} == {
+                "EKF2_EV_CTRL": 0, "EKF2_HGT_REF": 1, "EKF2_GPS_CTRL": 7, "EKF2_EV_DELAY": 0}
+            text = {m.rule.name: m.text() for m in found}
+            assert text["EKF2_HGT_REF"] == ("EKF2_HGT_REF = 1, a mocap flight needs 3 "
+                                            "(height from vision)")
+            assert "EKF2_EV_DELAY = 0, a mocap flight needs 20 +- 10" in text["EKF2_EV_DELAY"]
+            assert await check_vehicles(links, rules, write=True) == []
+            assert await check_vehicles(links, rules) == []
+            bad = [ParamRule("EKF2_NO_SUCH", "int", "equal", 1)]
+            (m,) = await check_vehicles(links, bad, names={"c1"})
+            assert m.value is None and "cannot read" in m.text()
+        finally:
+            for v in links.values():
+                v.close()
+            gcs.destroy()
+
+    with SimSwarm(specs) as swarm:
+        asyncio.run(go())
+        p = swarm.vehicle(specs[0].sysid).params
+        assert (p["EKF2_GPS_CTRL"], p["EKF2_EV_CTRL"], p["EKF2_HGT_REF"]) == (0, 11, 3)
+        assert p["EKF2_EV_DELAY"] == pytest.approx(20.0)
