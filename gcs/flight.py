@@ -86,6 +86,7 @@ class Flight:
         self._tcmd = np.zeros(3)
         self._go = asyncio.Event()
         self.recorder = None  # a gcs.record.Recorder, when the flight is recorded
+        self.in_control = False  # the control loop runs (it then checks the mocap's health)
         self._filter_window, self._filter_since = 0, 0.0
         self._warm_up()
 
@@ -129,9 +130,12 @@ class Flight:
         elif not self._filter_window:
             self._filter_since = t
 
-    def _flown(self) -> list[VehicleLink]:
+    def _flown(self, faulted: bool = True) -> list[VehicleLink]:
+        """The vehicles we fly; without those a fault took out of the mission (a lost
+        mocap body: landing) unless `faulted`, so only land and kill reach them."""
         out = [c for c in self.captures if c.name not in self.excluded]
-        return out + ([self.target] if self.fly_target else [])
+        out += [self.target] if self.fly_target else []
+        return out if faulted else [v for v in out if v.name not in self.faulted]
 
     # -- pre-flight ------------------------------------------------------------------------
 
@@ -191,10 +195,10 @@ class Flight:
     async def start_offboard(self) -> None:
         """Prime zero setpoints (PX4 refuses offboard without a recent one), then start."""
         for _ in range(10):
-            for v in self._flown():
+            for v in self._flown(faulted=False):
                 v.send_velocity(np.zeros(3))
             await asyncio.sleep(0.05)
-        await asyncio.gather(*(_retry(v.start_offboard) for v in self._flown()))
+        await asyncio.gather(*(_retry(v.start_offboard) for v in self._flown(faulted=False)))
         self.mode = "flying"
         self.event("operator", "offboard started")
 
@@ -228,17 +232,25 @@ class Flight:
                            "re-assigning")
             for i in np.flatnonzero(~self.state.active & active):
                 self.event("link", f"{self.captures[i].name} is back")
-        est = self.mocap.target_estimate(now) if self.mocap is not None else None
-        tpos, tvel = ((est[0], est[1]) if est is not None  # the target filter's, from mocap
-                      else (self.target.position, self.target.velocity))
+        known = True
+        tracked = self.mocap is not None and self.mocap.target_body is not None
+        est = self.mocap.target_estimate(now) if tracked else None
+        if est is not None:  # the target filter's, from mocap
+            tpos, tvel = est[0], est[1]
+            known = self.mocap.state_of(self.mocap.target_body, now) != "lost"
+        elif tracked:  # not seen yet: the UAVs hover (search) until it is
+            tpos = self.state.target if self.state.target is not None else np.zeros(3)
+            tvel, known = np.zeros(3), False
+        else:
+            tpos, tvel = self.target.position, self.target.velocity
         oldest = max(oldest, self.target.age(now))
         self.stats.telemetry_age.append(oldest)
-        out = self.mission.step(t, pos, vel, tpos, tvel, active=active)
+        out = self.mission.step(t, pos, vel, tpos, tvel, active=active, target_known=known)
         if self.mode == "flying":
             for i, c in enumerate(self.captures):
                 if active[i]:
                     c.send_velocity(out.commands[i])
-            if self.fly_target:
+            if self.fly_target and self.target.name not in self.faulted:
                 evader_command(self._kp, self._tk, tpos, tvel, pos, vel, active, self._wp,
                                self._tstate, self._tcmd)
                 self.target.send_velocity(self._tcmd)
@@ -255,8 +267,6 @@ class Flight:
         self._note_changes(t, out)
         s.t, s.positions, s.velocities, s.target, s.target_velocity = t, pos, vel, tpos, tvel
         s.out, s.active = out, active
-        if self.recorder is not None:
-            self.recorder.tick(now)
 
     def status_line(self) -> str:
         s = self.state
@@ -276,6 +286,7 @@ class Flight:
         self._schedule = Schedule(period, self.stats)
         self._start_watchdog()
         t_start = time.monotonic()
+        self.in_control = True
         try:
             async for k in self._schedule:
                 t0 = time.monotonic()
@@ -285,6 +296,8 @@ class Flight:
                     self._stall = 0.0
                 self._tick(t, t0)
                 self.stats.compute.append(time.monotonic() - t0)
+                if self.recorder is not None:
+                    self.recorder.tick(t0)
                 if every and k % every == 0 and self.log:
                     self.log(self.status_line())
                 if duration is not None and time.monotonic() - t_start >= duration:
@@ -294,6 +307,7 @@ class Flight:
                 if self.mode in ("landing", "returning", "killed"):
                     break
         finally:
+            self.in_control = False
             self._stop_watchdog.set()
 
     # -- safety: the watchdog ------------------------------------------------------------------
@@ -326,11 +340,11 @@ class Flight:
                         self.mode = "holding"
                         self.event("safety",
                                    f"control loop stalled {stale:.2f} s: watchdog holds all")
-                        for v in self._flown():
+                        for v in self._flown(faulted=False):
                             hold(v, tries)
                 elif self.mode == "holding":
                     # Until each is seen out of offboard: a refused or lost hold is repeated.
-                    for v in self._flown():
+                    for v in self._flown(faulted=False):
                         if (v.name in tries and v.flight_mode == FlightMode.OFFBOARD
                                 and time.monotonic() - tries[v.name] > 1.5):
                             hold(v, tries)
@@ -353,7 +367,8 @@ class Flight:
         """One operator command to every vehicle we fly, retried, failures not blocking."""
         self.mode = mode
         self.event("operator", text)
-        await asyncio.gather(*(_retry(getattr(v.action, action)) for v in self._flown()),
+        flown = self._flown(faulted=action == "land")  # hold / return: not the faulted
+        await asyncio.gather(*(_retry(getattr(v.action, action)) for v in flown),
                              return_exceptions=True)
 
     async def hold_all(self) -> None:

@@ -119,9 +119,13 @@ def text(p, words: str, rgb=(20, 20, 20), size: float = 14.0) -> dict:
             "color": color(rgb), "text": words}
 
 
-def entity(ns: int, ident: str, frame: str = "world", **prims) -> dict:
+def entity(ns: int, ident: str, frame: str = "world", lifetime: float = 0.0,
+           **prims) -> dict:
+    """A scene entity; `lifetime` s after which Foxglove drops it (0: until replaced)."""
+    life = int(lifetime * 1e9)
     e = {"timestamp": stamp(ns), "frame_id": frame, "id": ident,
-         "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False}
+         "lifetime": {"sec": life // 1_000_000_000, "nsec": life % 1_000_000_000},
+         "frame_locked": False}
     e.update(prims)
     return e
 

@@ -196,7 +196,8 @@ class MocapFusion:
 
     bodies: rigid-body name -> vehicle name, every body of interest; target_body: the body
     whose fixes feed the target filter. `attach` a sink to forward a body's pose to its
-    vehicle. `on_frame(t, {body: (pos_enu, quat_wxyz)})` sees every frame (the recorder).
+    vehicle. `on_frame(t, poses, raw, rejected)` sees every frame (the recorder): the mapped
+    bodies in ENU, every body as the source gave it, and the outliers' names.
     """
 
     def __init__(self, cfg: MocapConfig, source, bodies: Mapping[str, str],
@@ -207,9 +208,10 @@ class MocapFusion:
         self.clock = clock
         self.tracks = {b: BodyTrack(b, v) for b, v in bodies.items()}
         self.by_vehicle = {v: b for b, v in bodies.items()}
+        self._last_error = -math.inf
         self.target_body = target_body
         self.filter = TargetFilter(q=cfg.target_q, r=max(cfg.noise, 1e-4))
-        self.on_frame: Callable[[float, dict], None] | None = None
+        self.on_frame: Callable[[float, dict, dict, list], None] | None = None
         self.param_problems: list[tuple[str, str]] = []
         self.set_params = False
         self.notify: Callable[[str, str], None] = lambda kind, text: None  # flight.event
@@ -278,7 +280,13 @@ class MocapFusion:
                 continue
             if self._stop.is_set():
                 break
-            self.process(t, bodies)
+            try:
+                self.process(t, bodies)
+            except Exception as e:  # noqa: BLE001 (a bad frame must not end the feed)
+                self.errors += 1
+                if time.monotonic() - self._last_error >= 1.0:
+                    self._last_error = time.monotonic()
+                    self._events.append(("fault", f"mocap: frame dropped: {e!r}"))
 
     # -- one frame (the mocap thread; tests call it directly) -------------------------------
 
@@ -292,12 +300,14 @@ class MocapFusion:
         self.frames += 1
         self._frame_times.append(t)
         names, pm, qm = [], [], []
+        raw, rejected = {}, []  # every body as the source gave it (mocap axes), outliers
         for name, rb in bodies.items():
-            if name not in self.tracks:
-                continue
             q = rb.rotation
             p = rb.position
             qq = (q.w, q.x, q.y, q.z)
+            raw[name] = (p, qq)
+            if name not in self.tracks:
+                continue
             if not (all(math.isfinite(x) for x in p) and all(math.isfinite(x) for x in qq)) \
                     or abs(qq[0]) + abs(qq[1]) + abs(qq[2]) + abs(qq[3]) < 1e-9:
                 continue  # occluded: some SDKs report NaN or a zero quaternion
@@ -318,6 +328,7 @@ class MocapFusion:
                     jump = math.dist(p, tr.pos)
                     if jump > c.max_speed * gap + JUMP_SLACK:
                         self._outlier(tr, t, jump, gap)
+                        rejected.append(name)
                         continue
                 elif tr.frames:
                     tr.reset_counter += 1  # re-acquired after lost: a new track
@@ -341,7 +352,7 @@ class MocapFusion:
                     self._send(tr, t, t_capture, ned[k], frd[k])
         if self.on_frame is not None:
             try:
-                self.on_frame(t, poses)
+                self.on_frame(t, poses, raw, rejected)
             except Exception as e:  # noqa: BLE001 (the recorder must not stop the feed)
                 self._events.append(("fault", f"mocap: frame recorder failed: {e}"))
                 self.on_frame = None
@@ -637,10 +648,10 @@ def attach_mocap(flight, fusion: MocapFusion) -> MocapFusion:
         fusion.attach(v.name, MavsdkSink(link.system, fusion.cfg),
                       lambda link=link: link.origin)
 
-    def record(t: float, poses: dict) -> None:
+    def record(t: float, poses: dict, raw: dict, rejected: list) -> None:
         rec = getattr(flight, "recorder", None)
         if rec is not None:
-            rec.mocap(t, poses)
+            rec.mocap(t, poses, raw, rejected)
 
     fusion.on_frame = record
     fusion.notify = flight.event

@@ -45,6 +45,7 @@ from web import scene
 SCHEMA_VERSION = "1"
 PROFILE = "swarmcap"
 MISSION, LOOP, EVENTS, TF, SCENE, MOCAP = "/mission", "/loop", "/events", "/tf", "/scene", "/mocap"
+LIFETIME = 0.5  # s: a vehicle no longer drawn (lost position) leaves Foxglove's scene
 ROUND = 4  # decimals kept: 0.1 mm, 0.1 mm/s; compresses far better than full doubles
 
 
@@ -113,8 +114,10 @@ SCHEMAS = {
     "swarmcap.Loop": _num(k=_I, t=_N, lateness_ms=_N, compute_ms=_N, telemetry_age_ms=_N,
                           overruns=_I),
     "swarmcap.MocapFrame": _num(
-        frame_time=_N, bodies={"type": "array", "items": _num(
-            name=_S, position=_XYZ, orientation=_WXYZ)}),
+        frame_time=_N,
+        raw={"type": "array", "items": _num(name=_S, position=_XYZ, orientation=_WXYZ)},
+        bodies={"type": "array", "items": _num(name=_S, position=_XYZ, orientation=_WXYZ,
+                                               rejected=_B)}),
 }
 
 
@@ -224,9 +227,12 @@ class Recorder:
     def event(self, e) -> None:
         self._q.put(("event", time.monotonic(), e.t, e.kind, e.text))
 
-    def mocap(self, frame_time: float, bodies: dict) -> None:
-        """A raw mocap frame: {name: (position world ENU (3,), quaternion wxyz (4,))}."""
-        self._q.put(("mocap", frame_time, bodies))
+    def mocap(self, frame_time: float, bodies: dict, raw: dict | None = None,
+              rejected=()) -> None:
+        """A mocap frame: `raw` {name: (position, quaternion wxyz)} as the source gave every
+        body (its axes), `bodies` the same for the mapped ones in the world ENU frame,
+        `rejected` the names rejected as outliers."""
+        self._q.put(("mocap", frame_time, bodies, raw or {}, tuple(rejected)))
 
     def close(self) -> dict:
         """Write what is queued, finish the file (summary, footer); returns the stats."""
@@ -279,12 +285,17 @@ class Recorder:
         self._put(EVENTS, ns, {"timestamp": fx.stamp(ns), "level": level, "message": text,
                                "name": kind, "file": "", "line": 0, "t": round(t, 3)})
 
-    def _write_mocap(self, frame_time: float, bodies: dict) -> None:
+    def _write_mocap(self, frame_time: float, bodies: dict, raw: dict, rejected) -> None:
         ns = self.log_time(frame_time)
-        self._put(MOCAP, ns, {"frame_time": round(frame_time - self._mono0, 6), "bodies": [
-            {"name": k, "position": _xyz(p), "orientation": dict(zip("wxyz", _v(q),
-                                                                     strict=True))}
-            for k, (p, q) in bodies.items()]})
+
+        def pose(k, p, q, **extra):
+            return {"name": k, "position": _xyz(p),
+                    "orientation": dict(zip("wxyz", _v(q), strict=True)), **extra}
+
+        self._put(MOCAP, ns, {
+            "frame_time": round(frame_time - self._mono0, 6),
+            "raw": [pose(k, p, q) for k, (p, q) in raw.items()],
+            "bodies": [pose(k, p, q, rejected=k in rejected) for k, (p, q) in bodies.items()]})
 
     def _write_tick(self, now, t, mode, pos, vel, tpos, tvel, out, active, min_sep, captured,
                     capture_time, raw, timing, radii, sent, tcmd) -> None:
@@ -360,7 +371,7 @@ class Recorder:
             rgb = (scene.TARGET_COLOUR if i == self.n else
                    scene.PHASE_COLOURS[int(out.phase[i])])
             label = name if i == self.n else f"{name} {PHASE_NAMES[int(out.phase[i])]}"
-            ents.append(fx.entity(ns, f"vehicle/{name}", cubes=[{
+            ents.append(fx.entity(ns, f"vehicle/{name}", lifetime=LIFETIME, cubes=[{
                 "pose": fx.pose(p, att[i]), "size": fx.vec((0.3, 0.3, 0.08)),
                 "color": fx.color(rgb)}], texts=[fx.text(np.asarray(p) + (0, 0, 0.3), label)]))
         r_l, r_x = radii
@@ -370,7 +381,7 @@ class Recorder:
         inner = np.asarray(out.centre) + scene.circle(r_l - r_x, 32)[:, 0]
         outer = np.asarray(out.centre) + scene.circle(r_l + r_x, 32)[:, 0]
         pred = out.predicted[active & np.isfinite(out.predicted).all(1)]
-        ents.append(fx.entity(ns, "pipeline", lines=[
+        ents.append(fx.entity(ns, "pipeline", lifetime=LIFETIME, lines=[
             fx.line(ring, (20, 90, 200), kind=1),
             fx.line(inner, (60, 160, 255), kind=1, thickness=1.0, a=0.6),
             fx.line(outer, (60, 160, 255), kind=1, thickness=1.0, a=0.6)],

@@ -162,7 +162,9 @@ def _read(path: Path, fp) -> Recording:
                 truncated, problem = False, ""
     except Exception as e:  # noqa: BLE001 (any damage past the cut: report what was read)
         truncated, problem = True, f"{type(e).__name__}: {e}".strip(": ")
-    if not meta or "captures" not in meta:
+    if not meta or "captures" not in meta or "target" not in meta:
+        if truncated and not topics:
+            raise RecordingError(f"{path}: truncated before its first records ({problem})")
         raise RecordingError(f"{path}: an MCAP file, but not a swarmcap recording (no "
                              "'swarmcap' metadata: recorded by something else?)")
     captures = [c for c in meta["captures"].split(",") if c]
@@ -174,8 +176,13 @@ def _read(path: Path, fp) -> Recording:
         missing = [t for t in need if not any(t in r for r in ticks.values())]
         raise RecordingError(f"{path}: a swarmcap recording without control ticks "
                              f"(missing {', '.join(missing) or 'every tick'})")
-    return _assemble(path, meta, conf, captures, target, rows, events, event_wall, mocap,
-                     truncated, problem)
+    try:
+        return _assemble(path, meta, conf, captures, target, rows, events, event_wall, mocap,
+                         truncated, problem)
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        raise RecordingError(f"{path}: a swarmcap recording this version cannot read "
+                             f"(schema {meta.get('schema_version', '?')}: "
+                             f"{type(e).__name__} {e})") from None
 
 
 def _assemble(path, meta, conf, captures, target, rows, events, event_wall, mocap,

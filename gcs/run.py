@@ -16,6 +16,7 @@ import json
 import math
 import signal
 import sys
+import time
 from pathlib import Path
 
 from gcs.config import (
@@ -98,6 +99,15 @@ def _start_mocap(cfg: GcsConfig, flight: Flight, source, set_params: bool):
     return fusion.start()
 
 
+async def _watch_mocap(flight: Flight, period: float = 0.05) -> None:
+    """The mocap's health events and safe actions while the control loop, which checks
+    them every tick, is not running (pre-flight, take-off, landing)."""
+    while True:
+        await asyncio.sleep(period)
+        if not flight.in_control:
+            flight.mocap.tick(flight, time.monotonic())
+
+
 async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
               stop_on_capture: bool = False, log=print, exclude: tuple[str, ...] = (),
               view_host: str = "127.0.0.1", view_port: int = 8080,
@@ -131,10 +141,20 @@ async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
     if record is not None:
         from gcs.record import Recorder
 
-        recorder = flight.recorder = Recorder(record, flight, config_text=config_text,
-                                              command=command)
+        try:
+            recorder = flight.recorder = Recorder(record, flight, config_text=config_text,
+                                                  command=command)
+        except OSError as e:
+            if fusion is not None:
+                fusion.stop()
+            for v in links.values():
+                v.close()
+            mavsdk.destroy()
+            raise RuntimeError(f"recording: cannot write {record}: {e.strerror or e}") from None
         print(f"recording: {recorder.path}", file=sys.stdout if log else sys.stderr,
               flush=True)
+    watch = None if fusion is None else asyncio.get_running_loop().create_task(
+        _watch_mocap(flight), name="swarmcap-mocap-health")
     console = None
     view = None
     if not headless:
@@ -180,6 +200,8 @@ async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
             print(f"web view: {view.stats()}", file=sys.stderr, flush=True)
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.remove_signal_handler(signal.SIGINT)
+        if watch is not None:
+            watch.cancel()
         if fusion is not None:  # before the recorder and the links it feeds
             fusion.stop()
         if recorder is not None:

@@ -140,10 +140,12 @@ def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float,
 #          taken as the world ENU as is (align the mocap x axis with east), and a rigid
 #          body defined with its x forward, y left, z up (FLU).
 #   "yup": OptiTrack Motive's default: right-handed, y up, x and z horizontal. We use
-#          ENU = (x_m, -z_m, y_m), the mapping of PX4's motion-capture guide ("Flying
-#          with Motion Capture (VICON, NOKOV, Optitrack)", docs.px4.io: Optitrack's x
-#          forward, z right, y up, i.e. NED = (x_m, z_m, -y_m), whose ENU is the above)
-#          and of the common OptiTrack-to-ROS bridges. It is the proper rotation of
+#          ENU = (x_m, -z_m, y_m): Motive's x is the world's x (east) as with "zup",
+#          -z north, y up. (PX4's motion-capture guide writes NED = (x_m, z_m, -y_m),
+#          which takes Motive's x as north instead: the same up axis, the world turned
+#          90 deg in yaw; align the room's x axis with the world x of the configuration
+#          either way, since the geofence and origins are in that frame.) It is the
+#          proper rotation of
 #          +90 deg about x (det +1), so a Motive rigid body's own axes (created aligned
 #          with the ground plane: x forward, y up, z right) map the same way and a body
 #          at Motive's identity pose is at the ENU identity pose (facing east, level).

@@ -200,3 +200,37 @@ def test_origin_from_home_position_places_each_vehicle():
 
     with SimSwarm(specs, g):
         asyncio.run(go())
+
+
+def test_a_faulted_vehicle_is_only_landed_or_killed():
+    """A vehicle out of the mission after a fault (its mocap lost: landing) is not pulled
+    back into offboard, hold or return by the operator's commands or the watchdog."""
+    from types import SimpleNamespace
+
+    cfg, _ = sim_layout(2, ports=[1, 2, 3])
+    calls: list[tuple[str, str]] = []
+
+    def link(name):
+        async def act(what):
+            calls.append((name, what))
+
+        action = SimpleNamespace(**{a: (lambda a=a: act(a)) for a in
+                                    ("hold", "land", "return_to_launch", "kill")})
+        return SimpleNamespace(name=name, action=action)
+
+    links = {v.name: link(v.name) for v in cfg.vehicles}
+    flight = Flight(cfg, links, log=None)
+    flight.faulted.add("c1")
+    assert [v.name for v in flight._flown()] == ["c1", "c2", "target"]
+    assert [v.name for v in flight._flown(faulted=False)] == ["c2", "target"]
+
+    async def go():
+        await flight.hold_all()
+        await flight.return_all()
+        await flight.land_all()
+        await flight.kill_all(confirm=True)
+
+    asyncio.run(go())
+    reached = {what: {n for n, w in calls if w == what} for _, what in calls}
+    assert reached["hold"] == reached["return_to_launch"] == {"c2", "target"}
+    assert reached["land"] == reached["kill"] == {"c1", "c2", "target"}

@@ -167,3 +167,26 @@ def test_sigkill_leaves_a_readable_file(tmp_path):
     assert 0 <= lag < 1.6, lag
     assert rec.t[-1] > 4.0
     assert np.isfinite(rec.position[-1]).all()
+
+
+def test_mocap_frames_are_recorded_raw_and_converted(tmp_path):
+    from types import SimpleNamespace
+
+    from gcs.record import MOCAP, Recorder
+    from gcs.run import sim_layout
+
+    cfg, _ = sim_layout(1, ports=[1, 2])
+    flight = SimpleNamespace(cfg=cfg, log=None)
+    rec = Recorder(tmp_path / "m.mcap", flight)
+    raw = {"c1": ((1.0, 2.0, 3.0), (1.0, 0.0, 0.0, 0.0)),
+           "wand": ((0.5, float("nan"), 0.0), (1.0, 0.0, 0.0, 0.0))}
+    world = {"c1": (np.array([1.0, -3.0, 2.0]), np.array([0.7071, 0.7071, 0.0, 0.0]))}
+    rec.mocap(time.monotonic(), world, raw, rejected=["c1"])
+    rec.close()
+    with open(tmp_path / "m.mcap", "rb") as f:
+        (msg,) = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=[MOCAP])]
+    assert {b["name"] for b in msg["raw"]} == {"c1", "wand"}  # unmapped bodies too
+    wand = next(b for b in msg["raw"] if b["name"] == "wand")
+    assert wand["position"]["y"] is None  # NaN (occluded) as null, valid JSON
+    (c1,) = msg["bodies"]
+    assert c1["rejected"] and c1["position"] == {"x": 1.0, "y": -3.0, "z": 2.0}

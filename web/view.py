@@ -237,7 +237,7 @@ class LiveView:
         value = float(self._slider_h.value)
         if self._slider_value is not None and abs(value - self._slider_value) < 1e-9:
             return  # our own update of the slider, not the user's
-        self.flight.seek(value)
+        self.loop.call_soon_threadsafe(self.flight.seek, value)  # where the redraw runs
 
     def _update_timeline(self) -> None:
         r = self.flight
