@@ -17,6 +17,7 @@ import asyncio
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 from gcs.run import fly, sim_layout
 
@@ -39,7 +40,7 @@ def main() -> None:
     if a.serve:
         serve(a.serve[0], a.serve[1:])
         return
-    sys.path.insert(0, "tests")
+    sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
     from conftest_sitl import free_udp_ports
 
     print(f"{'vehicles':>9} {'p99 jitter ms':>13} {'max jitter ms':>13} {'overruns':>8} "

@@ -33,7 +33,7 @@ def main() -> None:
     if a.serve:
         serve(a.serve[0], a.serve[1:])
         return
-    sys.path.insert(0, "tests")
+    sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
     from conftest_sitl import free_udp_ports
 
     out = {}
