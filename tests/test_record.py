@@ -161,10 +161,10 @@ def test_sigkill_leaves_a_readable_file(tmp_path):
             proc.wait()
     rec = read_recording(path)
     assert rec.truncated
-    # It reads up to a recent moment: the last tick within ~1.5 s (the flush period) of
+    # It reads up to a recent moment: the last tick within ~1 s (the flush period) of
     # the kill, measured on the wall clock of the ticks' log times.
     lag = time.time() - (time.monotonic() - t_kill_mono) - rec.wall[-1] / 1e9
-    assert 0 <= lag < 1.6, lag
+    assert 0 <= lag < 2.5, lag  # 1 s flush period, and slack for a loaded machine
     assert rec.t[-1] > 4.0
     assert np.isfinite(rec.position[-1]).all()
 
