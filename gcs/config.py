@@ -323,7 +323,7 @@ def from_dict(data: dict[str, Any]) -> GcsConfig:
             raise ConfigError(f"vehicle[{i}].body = {v.body!r}: needs a [mocap] table")
         if mocap is not None:
             # MAVLink's vision messages have no target: every vehicle on a link fuses
-            # every pose sent on it (gcs.mocap.connect_isolated).
+            # every pose sent on it (gcs.link.connect_isolated).
             same = [j for j, w in enumerate(vehicles[:i]) if v.linked and w.url == v.url]
             if same:
                 raise ConfigError(f"vehicle[{i}].url = {v.url!r}: shared with vehicle"

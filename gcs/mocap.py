@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import asyncio
 import collections
-import dataclasses
 import math
 import threading
 import time
@@ -74,48 +73,6 @@ def open_source(cfg: MocapConfig, sim=None):
     except RuntimeError as e:
         where = "" if cfg.system == "mock" else f" at {cfg.host}"
         raise MocapError(f"mocap: cannot connect to {cfg.system}{where}: {e}") from None
-
-
-class _Instances:
-    """Several MAVSDK instances, destroyed as one (what gcs.link.connect returns one of)."""
-
-    def __init__(self, items) -> None:
-        self.items = list(items)
-
-    def destroy(self) -> None:
-        for m in self.items:
-            m.destroy()
-
-
-async def connect_isolated(cfg: GcsConfig, timeout: float = 15.0):
-    """gcs.link.connect with one MAVSDK instance per URL: (instances, {name: VehicleLink}).
-
-    MAVSDK sends a message without a target system (VISION_POSITION_ESTIMATE, ODOMETRY:
-    MAVLink gives them none) on every connection of its instance, and PX4 fuses a vision
-    pose from any sender: with one instance for the swarm every vehicle would fuse every
-    vehicle's pose (measured: each simulated vehicle received 4 poses per frame, flew on
-    the last one, and drifted metres away). One instance per link keeps each pose on its
-    vehicle's link (the configuration refuses mocap vehicles sharing a URL)."""
-    from gcs.link import LinkError, connect
-
-    groups: dict[str, list[VehicleConfig]] = {}
-    for v in cfg.vehicles:
-        groups.setdefault(v.url, []).append(v)
-    done = await asyncio.gather(*(connect(dataclasses.replace(cfg, vehicles=tuple(vs)),
-                                          timeout) for vs in groups.values()),
-                                return_exceptions=True)
-    errors = [e for e in done if isinstance(e, BaseException)]
-    if errors:
-        for d in done:
-            if not isinstance(d, BaseException):
-                d[0].destroy()
-        if all(isinstance(e, LinkError) for e in errors):
-            raise LinkError("; ".join(str(e) for e in errors))
-        raise errors[0]
-    links = {}
-    for _, ls in done:
-        links.update(ls)
-    return _Instances(m for m, _ in done), links
 
 
 def pose_covariance(pos_std: float, angle_std: float) -> list[float]:

@@ -125,7 +125,7 @@ async def fly(cfg: GcsConfig, duration: float | None, headless: bool,
     if cfg.mocap is None:
         mavsdk, links = await connect(linked)
     else:  # one MAVSDK per link, so each vision pose reaches its own vehicle only
-        from gcs.mocap import connect_isolated
+        from gcs.link import connect_isolated
 
         mavsdk, links = await connect_isolated(linked)
     flight = Flight(cfg, links, log=log)

@@ -25,7 +25,7 @@ from mavsdk.asyncio.plugins.offboard import VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode
 
 from gcs.flight import Flight
-from gcs.mocap import connect_isolated
+from gcs.link import connect_isolated
 from gcs.run import SIM_MOCAP, _start_mocap, sim_layout
 from mission.capture import LOST
 from sitl.frames import quat_enu_flu_to_ned_frd
