@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import subprocess
 import sys
 import time
@@ -31,6 +32,24 @@ def serve(n: int, ports: list[int]) -> None:
         sys.stdin.read()  # until the parent closes it
 
 
+@contextlib.contextmanager
+def swarm_process(n: int):
+    """N + 1 simulated vehicles in a child process on free loopback ports; yields the
+    ground station's configuration for them."""
+    sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
+    from conftest_sitl import free_udp_ports
+
+    ports = free_udp_ports(n + 1)
+    child = subprocess.Popen([sys.executable, __file__, "--serve", str(n), *map(str, ports)],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "ready"
+        yield sim_layout(n, ports=ports)[0]
+    finally:
+        child.stdin.close()
+        child.wait(timeout=30)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, nargs="+", default=[4, 16])
@@ -40,22 +59,13 @@ def main() -> None:
     if a.serve:
         serve(a.serve[0], a.serve[1:])
         return
-    sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
-    from conftest_sitl import free_udp_ports
-
     print(f"{'vehicles':>9} {'p99 jitter ms':>13} {'max jitter ms':>13} {'overruns':>8} "
           f"{'age p99 ms':>10} {'step p99 ms':>11} {'GCS CPU %':>9} {'captured':>8}")
     for n in a.n:
-        ports = free_udp_ports(n + 1)
-        child = subprocess.Popen([sys.executable, __file__, "--serve", str(n), *map(str, ports)],
-                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        assert child.stdout.readline().strip() == "ready"
-        cfg, _ = sim_layout(n, ports=ports)
-        cpu0, wall0 = time.process_time(), time.monotonic()
-        s = asyncio.run(fly(cfg, a.duration, headless=True, log=None))
-        cpu = 100 * (time.process_time() - cpu0) / (time.monotonic() - wall0)
-        child.stdin.close()
-        child.wait(timeout=30)
+        with swarm_process(n) as cfg:
+            cpu0, wall0 = time.process_time(), time.monotonic()
+            s = asyncio.run(fly(cfg, a.duration, headless=True, log=None))
+            cpu = 100 * (time.process_time() - cpu0) / (time.monotonic() - wall0)
         print(f"{n:>6} + 1 {s['loop_p99_jitter_ms']:>13.2f} {s['loop_max_jitter_ms']:>13.2f} "
               f"{s['overruns']:>8} {s['telemetry_age_p99_ms']:>10.1f} {s['compute_p99_ms']:>11.2f} "
               f"{cpu:>9.1f} {str(s['captured']):>8}", flush=True)

@@ -13,42 +13,27 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from bench_gcs import serve  # noqa: E402
+from bench_gcs import swarm_process  # noqa: E402
 
-from gcs.run import fly, sim_layout  # noqa: E402
+from gcs.run import fly  # noqa: E402
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=4)
     ap.add_argument("--duration", type=float, default=60.0)
-    ap.add_argument("--serve", type=int, nargs="+", help=argparse.SUPPRESS)
     a = ap.parse_args()
-    if a.serve:
-        serve(a.serve[0], a.serve[1:])
-        return
-    sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
-    from conftest_sitl import free_udp_ports
-
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         for label, record in (("not recorded", None), ("recorded", Path(tmp) / "b.mcap")):
-            ports = free_udp_ports(a.n + 1)
-            child = subprocess.Popen([sys.executable, __file__, "--serve", str(a.n),
-                                      *map(str, ports)], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, text=True)
-            assert child.stdout.readline().strip() == "ready"
-            cfg, _ = sim_layout(a.n, ports=ports)
-            out[label] = asyncio.run(fly(cfg, a.duration, headless=True, log=None,
-                                         record=record))
-            child.stdin.close()
-            child.wait(timeout=30)
+            with swarm_process(a.n) as cfg:
+                out[label] = asyncio.run(fly(cfg, a.duration, headless=True, log=None,
+                                             record=record))
     period_ms = 1e3 * cfg.mission.dt
     print(f"{a.n} + 1 vehicles, {a.duration:g} s of mission each")
     for label, s in out.items():
