@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from gcs.run import fly, sim_layout
+from gcs.cli.run import fly, sim_layout
 
 
 def serve(n: int, ports: list[int]) -> None:

@@ -20,7 +20,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_gcs import swarm_process  # noqa: E402
 
-from gcs.run import fly  # noqa: E402
+from gcs.cli.run import fly  # noqa: E402
 
 
 def main() -> None:

@@ -106,8 +106,3 @@ def success_condition(kp, pos, active, tpos, tolerance):
     if n == 0:
         return False
     return gap_error(pos, active, tpos) <= tolerance
-
-
-def phase_names(phases) -> list[str]:
-    """Names of phase codes."""
-    return [PHASE_NAMES[int(p)] for p in phases]

@@ -15,35 +15,25 @@ Strategies, by name (and kernel code):
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
+from mission.declare import kernel_type, kernel_values
 from mission.game import riccati_batch
 from mission.geofence import fence_clamp, target_box
+from mission.params import TargetParams
 from mission.pipeline import sat3
 
 GAME, FLEE, STRAIGHT, RANDOM, SCRIPTED, STILL = range(6)
 
 
-class TargetKernel(NamedTuple):
-    """Flat view of `TargetParams` for the compiled kernels."""
-
-    v_max: float
-    a_max: float
-    strategy: int
-    heading: float
-    turn_rate_std: float
+TargetKernel = kernel_type(TargetParams(), "TargetKernel", __name__)
 
 
-def target_kernel(target) -> TargetKernel:
-    """`TargetParams` -> `TargetKernel`."""
-    from mission.params import TARGET_STRATEGIES
-
-    return TargetKernel(float(target.v_max), float(target.a_max),
-                        TARGET_STRATEGIES.index(target.strategy), float(target.heading),
-                        float(target.turn_rate_std))
+def target_kernel(target: TargetParams):
+    """`TargetParams` -> the flat TargetKernel tuple (v_max, a_max, strategy index, ...)."""
+    return kernel_values(target, TargetKernel)
 
 
 def waypoint_array(target) -> np.ndarray:
@@ -53,9 +43,10 @@ def waypoint_array(target) -> np.ndarray:
     return np.asarray(target.waypoints, float).reshape(-1, 3)
 
 
-def initial_state(target) -> np.ndarray:
-    """The strategy's state vector: [heading, waypoint index]."""
-    return np.array([target.heading, 0.0])
+@njit(cache=True)
+def initial_state(tk):
+    """The strategy's state [heading, waypoint index] at the start (tk: TargetKernel)."""
+    return np.array([tk.heading, 0.0])
 
 
 @njit(cache=True)

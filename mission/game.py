@@ -19,6 +19,9 @@ The saddle-point controls are linear in t and RK4 integrates the resulting cubic
 so the grid's fixed point is the continuous solution: the two solvers agree to rounding.
 A saddle exists iff det(I + Qf W(t)) > 0 for all 0 < t <= T; where it does not, both kernels
 write zero controls and the free-motion prediction and flag it.
+
+Long because the game's two solvers (closed form and the paper's sweeps), its existence
+test and their compiled batch kernels share one set of conventions and are read together.
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+
+from mission.declare import Settings, setting
 
 FIXED = 0
 KRYLOV = 1
@@ -41,33 +46,26 @@ _CONVERGED = 1
 _UNCONVERGED = 0
 _FAILED = -1
 _BISECT = 2200  # halvings from 1e308 down to one ulp of a root near 1
+MAX_T = 1e9  # s: conjugate times beyond this are reported as none
 
 
 @dataclass(frozen=True)
-class GameWeights:
+class GameWeights(Settings):
     """Isotropic game weights: terminal s1 |d|^2 + 2 s2 d.w + s3 |w|^2, controls rp, re."""
 
-    s1: float = 10.0
-    s2: float = 0.0
-    s3: float = 0.0
-    rp: float = 1.0
-    re: float = 4.0
+    s1: float = setting(10.0, ge=0, doc="terminal weight on the distance")
+    s2: float = setting(0.0, doc="terminal cross weight, s2^2 <= s1 s3")
+    s3: float = setting(0.0, ge=0, doc="terminal weight on the relative velocity")
+    rp: float = setting(1.0, gt=0, doc="pursuer's control weight")
+    re: float = setting(4.0, gt=0, doc="evader's control weight")
 
-    def __post_init__(self) -> None:
-        for name in ("s1", "s2", "s3", "rp", "re"):
-            value = getattr(self, name)
-            try:
-                number = float(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"GameWeights.{name} must be a number, got {value!r}") from None
-            if not math.isfinite(number):
-                raise ValueError(f"GameWeights.{name} must be finite, got {number}")
-            object.__setattr__(self, name, number)
-        if self.rp <= 0.0 or self.re <= 0.0:
-            raise ValueError(f"GameWeights rp and re must be > 0, got rp={self.rp}, re={self.re}")
+    def rules(self):
+        yield ("s2", self.s2 * self.s2 <= self.s1 * self.s3,
+               f"must satisfy s2^2 <= s1*s3 ({self.s1 * self.s3}) so the terminal cost is "
+               "positive semi-definite")
 
     def as_tuple(self) -> tuple[float, float, float, float, float]:
-        return self.s1, self.s2, self.s3, self.rp, self.re
+        return float(self.s1), float(self.s2), float(self.s3), float(self.rp), float(self.re)
 
 
 # --- existence: the first zero of det(I + Qf W(t)), a quartic in t ---------------------------
@@ -109,7 +107,10 @@ def _first_nonpositive(c, t_max):
     bound = 0.0
     for i in range(deg):
         bound = max(bound, abs(c[i] / c[deg]))
-    b = min(t_max, 1.0 + bound)  # Cauchy: every root has |t| < 1 + bound
+    # Cauchy: every root has |t| < 1 + bound. A vanishing leading coefficient (s1 s3 near
+    # the smallest double) overflows the bound: roots beyond MAX_T are no conjugate points
+    # of any horizon a mission uses.
+    b = min(t_max, 1.0 + bound, MAX_T)
     der = np.zeros((deg + 1, deg + 1))
     der[0, : deg + 1] = c[: deg + 1]
     for k in range(1, deg + 1):

@@ -69,14 +69,3 @@ def inside(x, lo, hi):
         if x[a] < lo[a] or x[a] > hi[a]:
             return False
     return True
-
-
-def clamp_commands(positions, commands, lo, hi, margin: float, a_max: float,
-                   tau: float = 0.0) -> np.ndarray:
-    """(N, 3) fenced copies of `commands` for vehicles at `positions`."""
-    pos = np.asarray(positions, float)
-    out = np.array(commands, float)
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    for i in range(len(pos)):
-        fence_clamp(pos[i], out[i], lo, hi, float(margin), float(a_max), float(tau))
-    return out

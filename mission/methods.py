@@ -50,7 +50,6 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "swarmcap-nofilter": {"method": "swarmcap", "safety": {"separation_filter": False}},
     "paper-nofilter": {"method": "paper", "safety": {"separation_filter": False}},
 }
-BASELINES = ("pursuit-field", "pn-field")
 MAIN = ("paper", "swarmcap")
 
 

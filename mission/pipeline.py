@@ -7,6 +7,9 @@ evenly on the centreline and rotate with the circulation speed v_e.
 
 The compiled kernels take the flat `KernelParams` tuple (`MissionParams.kernel()`);
 the Python wrappers take arrays and a `MissionParams` and return arrays.
+
+Long because the pipeline's geometry, its four-term controller, the approach and the
+baselines' ring laws are one set of compiled kernels that call each other.
 """
 
 from __future__ import annotations

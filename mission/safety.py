@@ -42,6 +42,9 @@ Where the guarantee ends: model error (tau, a_max, gain) beyond what margin and 
 braking share absorb; obstacles that accelerate; crowds that no commands can separate
 (more than one pass budget, or more vehicles than the ring holds): such pairs are left
 violated and counted by `constraint_violations`.
+
+Long because the separation filter is one constrained problem: its constraints, solver
+and the compiled kernel that runs both are read together.
 """
 
 import numpy as np

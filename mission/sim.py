@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 from mission.capture import PIPELINE, gap_error
-from mission.evader import evader_command, target_kernel, waypoint_array
+from mission.evader import evader_command, initial_state, target_kernel, waypoint_array
 from mission.geofence import target_box
 from mission.params import MissionParams
 from mission.step import new_outputs, new_state, step_kernel
@@ -148,7 +148,7 @@ def run_episode_kernel(kp, tk, vp, tvp, waypoints, pos0, tpos0, seed, t_max, noi
     phase, assigned, fstate, ap_grid, ae_grid = new_state(n, kp.steps)
     cmd, centre, pred, a_p, conv, iters, sub, info = new_outputs(n)
     tcmd = np.zeros((1, 3))
-    tst = np.array([tk.heading, 0.0])
+    tst = initial_state(tk)
     mpos = np.empty((n, 3))
     mtpos = np.empty(3)
     lo = np.array([kp.lo_x, kp.lo_y, kp.lo_z])
@@ -252,7 +252,7 @@ def run_episode(params: MissionParams, n: int, seed: int,
     if n < 1:
         raise ValueError(f"n = {n}: need at least one capture UAV")
     opt = options or SimOptions()
-    params = params.validate().sized_for(n)
+    params = params.sized_for(n)
     kp = params.kernel()
     tk = target_kernel(params.target)
     vp = opt.vehicle.packed()

@@ -275,7 +275,7 @@ class Mission:
         if n < 1:
             raise ValueError(f"n = {n}: need at least one capture UAV")
         self.n = n
-        self.params = (params or MissionParams()).validate().sized_for(n)
+        self.params = (params or MissionParams()).sized_for(n)
         self._kp = self.params.kernel()
         self.reset()
 
@@ -285,7 +285,7 @@ class Mission:
 
     def set_params(self, params: MissionParams) -> None:
         """Apply new (validated) parameters from the next tick on."""
-        params = params.validate().sized_for(self.n)
+        params = params.sized_for(self.n)
         if params.game.steps != self.params.game.steps:
             _, _, _, self.ap_grid, self.ae_grid = new_state(self.n, params.game.steps)
             self.fstate[F_STARTED] = 0.0

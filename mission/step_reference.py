@@ -105,7 +105,7 @@ class ReferenceStep:
     """The numpy step, holding the iterative solver's warm start like `Mission`."""
 
     def __init__(self, params: MissionParams, n: int):
-        self.params = params.validate().sized_for(n)
+        self.params = params.sized_for(n)
         g = self.params.game
         self.ap = np.zeros((n, g.steps + 1, 3))
         self.ae = np.zeros((n, g.steps + 1, 3))

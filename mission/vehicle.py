@@ -29,11 +29,12 @@ mission's ENU world (z up). The PX4 log is NED: it is converted as (e, n, -d).
 from __future__ import annotations
 
 import math
-import numbers
-from dataclasses import astuple, dataclass, fields
+from dataclasses import astuple, dataclass
 
 import numpy as np
 from numba import njit
+
+from mission.declare import Settings, setting
 
 __all__ = [
     "N_STATE",
@@ -53,7 +54,6 @@ __all__ = [
 P_TAU_H, P_DEF_H, P_TINT_H, P_LAG_H = 0, 1, 2, 3
 P_TAU_V, P_DEF_V, P_TINT_V, P_LAG_V = 4, 5, 6, 7
 P_A_MAX, P_V_MAX = 8, 9
-N_PARAMS = 10
 
 # State per vehicle: [b_x, b_y, b_z, a_x, a_y, a_z] (integrator m/s, acceleration m/s^2).
 N_STATE = 6
@@ -63,55 +63,36 @@ N_STATE = 6
 SUBSTEP_FRACTION = 0.25
 
 
-# Allowed ranges per VehicleParams field: what a flyable multirotor could have.
-_RANGES = {
-    "tau_h": (0.01, 10.0),
-    "deficit_h": (0.0, 0.95),
-    "t_int_h": (0.1, math.inf),
-    "lag_h": (0.001, 2.0),
-    "tau_v": (0.01, 10.0),
-    "deficit_v": (0.0, 0.95),
-    "t_int_v": (0.1, math.inf),
-    "lag_v": (0.001, 2.0),
-    "a_max": (0.1, 100.0),
-    "v_max": (0.1, 100.0),
-}
-
-
 @dataclass(frozen=True)
-class VehicleParams:
+class VehicleParams(Settings):
     """Constants of the velocity response; defaults = fit() on the PX4 SIH step log.
 
-    tau_*: fast time constant (s); deficit_*: steady fraction of the command missing
-    before the integrator removes it, read as drag / (Kp + drag); t_int_*: integration
-    time of that deficit, also the decay time of the tail after a stop (s, inf = no
-    integrator); lag_*: attitude / thrust lag on the acceleration (s). _h horizontal,
-    _v vertical (the log shows no vertical deficit and no vertical tail).
-    a_max (m/s^2): bound on the 3D acceleration, fitted (the log's large steps peak near
-    it; the fit is flat from 4.6 to 5.0 m/s^2). v_max (m/s): bound on the 3D speed, not
-    reached by the log: PX4's MPC_XY_VEL_MAX default. Mission speed limits are the
-    controllers' job.
+    Ranges: what a flyable multirotor could have. The log shows no vertical deficit and
+    no vertical tail; a_max is fitted (the log's large steps peak near it; the fit is
+    flat from 4.6 to 5.0 m/s^2); v_max, not reached by the log, is PX4's MPC_XY_VEL_MAX
+    default. Mission speed limits are the controllers' job.
     """
 
-    tau_h: float = 0.548
-    deficit_h: float = 0.310
-    t_int_h: float = 10.0
-    lag_h: float = 0.185
-    tau_v: float = 0.282
-    deficit_v: float = 0.0
-    t_int_v: float = 10.1
-    lag_v: float = 0.0392
-    a_max: float = 4.73
-    v_max: float = 12.0
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            lo, hi = _RANGES[f.name]
-            ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
-            ok = ok and not math.isnan(value)
-            if not ok or not lo <= value <= hi:
-                raise ValueError(f"VehicleParams.{f.name} = {value!r}: must be in [{lo}, {hi}]")
+    tau_h: float = setting(0.548, unit="s", ge=0.01, le=10.0,
+                           doc="horizontal fast time constant")
+    deficit_h: float = setting(0.310, ge=0.0, le=0.95,
+                               doc="horizontal steady fraction missing before the "
+                                   "integrator removes it (drag / (Kp + drag))")
+    t_int_h: float = setting(10.0, unit="s", ge=0.1, le=math.inf, finite=False,
+                             doc="horizontal integration time of the deficit, the tail's "
+                                 "decay time (inf: no integrator)")
+    lag_h: float = setting(0.185, unit="s", ge=0.001, le=2.0,
+                           doc="horizontal attitude lag on the acceleration")
+    tau_v: float = setting(0.282, unit="s", ge=0.01, le=10.0,
+                           doc="vertical fast time constant")
+    deficit_v: float = setting(0.0, ge=0.0, le=0.95, doc="vertical steady deficit")
+    t_int_v: float = setting(10.1, unit="s", ge=0.1, le=math.inf, finite=False,
+                             doc="vertical integration time")
+    lag_v: float = setting(0.0392, unit="s", ge=0.001, le=2.0, doc="vertical thrust lag")
+    a_max: float = setting(4.73, unit="m/s^2", ge=0.1, le=100.0,
+                           doc="bound on the 3D acceleration")
+    v_max: float = setting(12.0, unit="m/s", ge=0.1, le=100.0,
+                           doc="bound on the 3D speed")
 
     def packed(self) -> np.ndarray:
         """The constants as a float64 array in the P_* layout, for the njit kernels."""

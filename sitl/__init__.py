@@ -8,8 +8,8 @@ params, modes, faults, frames (ENU/NED, mocap axes, quaternions), mocap_sim (Sim
 simulated motion-capture stream with libmotioncapture's interface), cli.
 """
 
+from mission.frames import GeoRef
 from sitl.faults import Faults
-from sitl.frames import GeoRef
 from sitl.mocap_sim import SimMocap
 from sitl.modes import Mode
 from sitl.sim_vehicle import SimVehicle, Truth

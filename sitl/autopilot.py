@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
+from mission.frames import GRAVITY, enu_to_ned, ned_to_enu, wrap_pi
 from mission.vehicle import VehicleModel, VehicleParams
 from sitl.estimator import VisionEstimator, rotate_up, vision_mode
 from sitl.failsafe import (
@@ -36,10 +37,10 @@ from sitl.failsafe import (
     TERMINATE,
     battery_action,
     data_link_loss_action,
+    geofence_action,
     offboard_loss_action,
     severity,
 )
-from sitl.frames import GRAVITY, enu_to_ned, ned_to_enu, wrap_pi
 from sitl.modes import Mode
 from sitl.navigator import land_speed, limit_velocity, track
 from sitl.params import ParamStore
@@ -54,6 +55,8 @@ INFO, WARNING, CRITICAL = (mav.MAV_SEVERITY_INFO, mav.MAV_SEVERITY_WARNING,
                            mav.MAV_SEVERITY_CRITICAL)
 
 TAKEOFF_CMD_UP = 0.2  # m/s: an upward command above this lifts a landed, armed vehicle
+# Modes PX4 never returns to after disarming (mode_req_prevent_arming, and Takeoff).
+PREVENTS_ARMING = (Mode.RTL, Mode.LAND, Mode.TAKEOFF)
 LAND_DETECT_S = 0.35  # s resting on the ground, descending or still, before "landed"
 
 
@@ -75,7 +78,7 @@ class Autopilot:
 
     def __init__(self, spawn, params: ParamStore | None = None,
                  model: VehicleParams | None = None, yaw: float = 0.0,
-                 boot_time: float = 1.0) -> None:
+                 boot_time: float = 1.0, alt_bias: float = 0.0) -> None:
         spawn = np.asarray(spawn, dtype=np.float64)
         if spawn.shape != (3,) or not np.all(np.isfinite(spawn)):
             raise ValueError(f"spawn = {spawn!r}: must be 3 finite numbers (world ENU, m)")
@@ -93,7 +96,12 @@ class Autopilot:
         self.armed = False
         self.landed = True
         self.user_mode = Mode.HOLD
+        self._after_disarm = Mode.HOLD  # the user mode PX4 returns to on disarming
         self.failsafe: Mode | str | None = None
+        self.alt_bias = float(alt_bias)  # m: the height estimate's error (barometer)
+        self.home = self.spawn + (0.0, 0.0, self.alt_bias)  # in the estimate's frame
+        self.max_height = math.inf  # m above the ground it can climb to (fault: weak)
+        self._gf_warned = False
         self.true_yaw = wrap_pi(float(yaw))  # rad, NED heading of the real vehicle
         self.yaw = self.true_yaw  # the estimator's heading, which the controllers use
         self.yaw_rate = 0.0
@@ -139,9 +147,11 @@ class Autopilot:
 
     @property
     def nav_position(self) -> np.ndarray:
-        """The estimated world ENU position (spawn + local estimate) the controllers use."""
+        """The estimated world ENU position (spawn + local estimate) the controllers use:
+        with GPS the truth but for the height estimate's bias (the barometer's: PX4's
+        local origin sits up to about a metre off the ground at its home)."""
         if not self.vision_mode:
-            return self.position
+            return self.position + (0.0, 0.0, self.alt_bias)
         return self.estimator.position(self.spawn, self.position, self.params)
 
     @property
@@ -212,6 +222,8 @@ class Autopilot:
             return False
         if mode is not Mode.LAND and not self.position_ok:  # Land can descend without
             return False
+        if mode is Mode.RTL and self.vision_mode:  # Return needs a global position
+            return False
         if mode is Mode.OFFBOARD:
             return self.ready and self.offboard_available()
         return self.ready
@@ -273,6 +285,8 @@ class Autopilot:
             self.notify(INFO, "Failsafe cleared by mode change")
         self.failsafe = None  # the user takes over
         self.user_mode = mode
+        if mode not in PREVENTS_ARMING:
+            self._after_disarm = mode  # PX4's UserModeIntention
         self._nav = None  # re-enter, even the same mode
         return ACCEPTED
 
@@ -333,10 +347,16 @@ class Autopilot:
         self.armed = False
         self.failsafe = None
         self._nav = None
+        # PX4 returns to the last mode the user chose that allows arming (after an
+        # Offboard flight ended by Land or a failsafe: Offboard, which refuses to arm
+        # without setpoints).
+        self.user_mode = self._after_disarm
         self.notify(INFO, text)
 
     def _trigger(self, action: Mode | str, why: str, label: str | None = None) -> None:
         """Latch a failsafe action unless an equal or worse one is active."""
+        if isinstance(action, Mode) and action is not Mode.LAND and not self.can_run(action):
+            action = Mode.LAND  # PX4 falls through to what can run (Return without GPS)
         if self.failsafe is not None and severity(self.failsafe) >= severity(action):
             return
         if label is None:
@@ -357,8 +377,10 @@ class Autopilot:
             self._trigger(offboard_loss_action(p), "no offboard signal")
         dll = data_link_loss_action(p)
         if (dll is not None and self.gcs_heartbeat_time is not None
-                and self.t - self.gcs_heartbeat_time > p["COM_DL_LOSS_T"]):
+                and self.t - self.gcs_heartbeat_time > p["COM_DL_LOSS_T"]
+                and self.nav_mode is not Mode.LAND):  # PX4 ignores it while landing
             self._trigger(dll, "data link lost")
+        self._check_geofence()
         level = (3 if self.battery <= p["BAT_EMERGEN_THR"] else
                  2 if self.battery <= p["BAT_CRIT_THR"] else
                  1 if self.battery <= p["BAT_LOW_THR"] else 0)
@@ -371,6 +393,27 @@ class Autopilot:
                 self.notify(WARNING if level == 1 else CRITICAL, text)
             else:
                 self._trigger(action, text.lower())
+
+    def _check_geofence(self) -> None:
+        """PX4's own geofence: GF_MAX_HOR_DIST / GF_MAX_VER_DIST from home (needs a global
+        position, so not in vision mode); a breach triggers GF_ACTION."""
+        p = self.params
+        if self.vision_mode or self.landed:
+            return
+        d = self.nav_position - self.home
+        hor, ver = math.hypot(d[0], d[1]), d[2]
+        out = ((p["GF_MAX_HOR_DIST"] > 0 and hor > p["GF_MAX_HOR_DIST"])
+               or (p["GF_MAX_VER_DIST"] > 0 and ver > p["GF_MAX_VER_DIST"]))
+        if not out:
+            self._gf_warned = False
+            return
+        action = geofence_action(p)
+        if action is None:
+            if not self._gf_warned and int(p["GF_ACTION"]) == 1:
+                self.notify(WARNING, "Geofence: maximum distance from home reached")
+            self._gf_warned = True
+            return
+        self._trigger(action, "geofence breached")
 
     def _auto_disarm(self) -> None:
         if not (self.armed and self.landed):
@@ -411,7 +454,7 @@ class Autopilot:
             v = track(pos, self._target, p)
             v[2] = min(v[2], p["MPC_TKO_SPEED"])
             if abs(self._target[2] - pos[2]) < 0.1:
-                self.user_mode = Mode.HOLD  # PX4 loiters once at takeoff altitude
+                self.user_mode = self._after_disarm = Mode.HOLD  # PX4 loiters once there
                 self._enter(Mode.HOLD)
             return v
         if nav is Mode.LAND or (nav is Mode.RTL and self._rtl_phase == "land"):
@@ -425,6 +468,9 @@ class Autopilot:
                 self._target = np.array([self.home[0], self.home[1], self._target[2]])
             if (self._rtl_phase == "return"
                     and math.hypot(*(self._target[:2] - pos[:2])) < 0.3):
+                self._rtl_phase = "descend"
+                self._target[2] = min(self._target[2], self.home[2] + p["RTL_DESCEND_ALT"])
+            if self._rtl_phase == "descend" and abs(self._target[2] - pos[2]) < 0.2:
                 self._rtl_phase = "land"
             return track(pos, self._target, p)
         return track(pos, self._target, p)  # HOLD (and any state that holds)
@@ -460,6 +506,9 @@ class Autopilot:
         e = self.heading_error  # the command is flown in the estimator's frame
         m.step(self.cmd if e == 0.0 else rotate_up(self.cmd, e), dt)
         pos, vel = m.pos[0], m.vel[0]
+        if pos[2] > self.ground + self.max_height:  # too weak to climb higher
+            pos[2] = self.ground + self.max_height
+            vel[2] = min(vel[2], 0.0)
         if pos[2] <= self.ground + 0.02:
             if pos[2] < self.ground:
                 pos[2] = self.ground

@@ -11,14 +11,11 @@ mode is the truth.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mav
 
 from sitl.modes import Mode
-
-if TYPE_CHECKING:
-    from sitl.sim_vehicle import SimVehicle
 
 __all__ = ["Command", "handle_command"]
 
@@ -55,20 +52,20 @@ def _int(x: float, default: int = -1) -> int:
     return int(round(x)) if math.isfinite(x) else default
 
 
-def _ack(v: SimVehicle, cmd: Command, result: int, delay: float = 0.0) -> None:
+def _ack(v, cmd: Command, result: int, delay: float = 0.0) -> None:
     msg = v.mav.command_ack_encode(cmd.command, result, 0, 0, cmd.source_system,
                                    cmd.source_component)
     v.send([msg], delay=delay)
 
 
-def _mode_change(v: SimVehicle, cmd: Command, result: int) -> None:
+def _mode_change(v, cmd: Command, result: int) -> None:
     first = v.spec.first_mode_ack
     if first is not None:
         _ack(v, cmd, first)
     _ack(v, cmd, result, delay=MODE_ANSWER_DELAY if first is not None else 0.0)
 
 
-def _takeoff_altitude(v: SimVehicle, cmd: Command) -> float:
+def _takeoff_altitude(v, cmd: Command) -> float:
     """Param 7 of NAV_TAKEOFF as AMSL (NaN: PX4's default altitude)."""
     alt = cmd.params[6]
     if math.isnan(alt):
@@ -79,7 +76,7 @@ def _takeoff_altitude(v: SimVehicle, cmd: Command) -> float:
     return alt
 
 
-def _request_message(v: SimVehicle, cmd: Command, msg_id: int) -> None:
+def _request_message(v, cmd: Command, msg_id: int) -> None:
     """REQUEST_MESSAGE and its deprecated single-message forms: ack, then the message."""
     if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
         msg = v.telemetry.autopilot_version(v.system_id)
@@ -96,7 +93,7 @@ def _request_message(v: SimVehicle, cmd: Command, msg_id: int) -> None:
     v.send([msg])
 
 
-def handle_command(v: SimVehicle, cmd: Command) -> None:
+def handle_command(v, cmd: Command) -> None:
     """Act on one command addressed to this vehicle and send its acknowledgement(s)."""
     ap, c, p = v.autopilot, cmd.command, cmd.params
     if c == mav.MAV_CMD_COMPONENT_ARM_DISARM:

@@ -36,7 +36,7 @@ from collections import deque
 
 import numpy as np
 
-from sitl.frames import ned_to_enu, wrap_pi
+from mission.frames import ned_to_enu, wrap_pi
 
 __all__ = ["EV_MAX_INTERVAL", "EV_TIMEOUT", "MAX_STAMP_AGE", "VisionEstimator", "rotate_up",
            "vision_mode"]
@@ -138,10 +138,6 @@ class VisionEstimator:
                 a = (t - t0) / (t1 - t0) if t1 > t0 else 1.0
                 return p0 + a * (p1 - p0), wrap_pi(y0 + a * wrap_pi(y1 - y0))
         return h[0][1].copy(), h[0][2]
-
-    @property
-    def has_sample(self) -> bool:
-        return self._vis_enu is not None
 
     def position(self, spawn, true_pos, params) -> np.ndarray:
         """Estimated world ENU position (spawn + the local estimate): the last sample plus

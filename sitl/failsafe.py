@@ -10,7 +10,7 @@ from __future__ import annotations
 from sitl.modes import Mode
 
 __all__ = ["DISARM", "TERMINATE", "battery_action", "data_link_loss_action",
-           "offboard_loss_action", "severity"]
+           "geofence_action", "offboard_loss_action", "severity"]
 
 TERMINATE, DISARM = "terminate", "disarm"
 Action = Mode | str
@@ -18,6 +18,8 @@ Action = Mode | str
 _SEVERITY = {Mode.HOLD: 1, Mode.RTL: 2, Mode.LAND: 3, DISARM: 4, TERMINATE: 5}
 # NAV_RCL_ACT / NAV_DLL_ACT values: 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm.
 _LINK_LOSS = {1: Mode.HOLD, 2: Mode.RTL, 3: Mode.LAND, 5: TERMINATE, 6: DISARM}
+# GF_ACTION values: 0 none, 1 warning (None here), 2 Hold, 3 Return, 4 Terminate, 5 Land.
+_GEOFENCE = {2: Mode.HOLD, 3: Mode.RTL, 4: TERMINATE, 5: Mode.LAND}
 # COM_OBL_RC_ACT values 3..7 (0-2 are manual modes).
 _OFFBOARD_LOSS = {3: Mode.RTL, 4: Mode.LAND, 5: Mode.HOLD, 6: TERMINATE, 7: DISARM}
 
@@ -53,3 +55,8 @@ def battery_action(level: int, params) -> Action | None:
     if level == 2 and act == 2:
         return Mode.LAND
     return None
+
+
+def geofence_action(params) -> Action | None:
+    """GF_ACTION's action on a breach of PX4's own geofence (None: none or a warning)."""
+    return _GEOFENCE.get(int(params["GF_ACTION"]))

@@ -11,7 +11,12 @@ import math
 import random
 from dataclasses import dataclass, fields
 
-__all__ = ["Faults", "LinkGate"]
+__all__ = ["KINDS", "Faults", "LinkGate", "parse_fault"]
+
+
+KINDS = ("cut", "mute", "deaf", "weak", "battery")
+WEAK_HEIGHT = 1.0  # m above the ground a weak vehicle can still climb to
+BATTERY_FAULT_DRAIN = 5.0  # %/s of a battery fault: low in about 17 s
 
 
 @dataclass(frozen=True)
@@ -24,9 +29,13 @@ class Faults:
     cut: the link is dead now, whatever the schedule (the run-time switch).
     mute: the vehicle stops answering: sends nothing at all (no heartbeat, telemetry or
     acks) but keeps flying and keeps acting on what it receives.
-    deaf_commands: heartbeats and telemetry continue, but commands, parameter and
-    mission requests get no answer and are not acted on (a hung commander).
+    deaf_commands: heartbeats and telemetry continue, but commands (land, hold, mode
+    changes), parameter and mission requests get no answer and are not acted on (a hung
+    commander); setpoints are still flown.
+    weak: it cannot climb above WEAK_HEIGHT over the ground (motors or battery too weak).
     battery_drain: percent of full charge used per second while armed.
+    at: scheduled faults, (kind, t) with kind in KINDS ("battery": BATTERY_FAULT_DRAIN):
+    from t on, as if set (`swarmcap sitl --fault SYSID:KIND@T`).
     """
 
     loss: float = 0.0
@@ -37,6 +46,8 @@ class Faults:
     mute: bool = False
     deaf_commands: bool = False
     battery_drain: float = 0.0
+    weak: bool = False
+    at: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
         def num(name, lo, hi, optional=False):
@@ -56,15 +67,29 @@ class Faults:
         for f in fields(self):
             if f.type == "bool" and not isinstance(getattr(self, f.name), bool):
                 raise ValueError(f"Faults.{f.name} = {getattr(self, f.name)!r}: must be a bool")
+        for kind, t in self.at:
+            if kind not in KINDS or not (isinstance(t, int | float) and 0 <= t < math.inf):
+                raise ValueError(f"Faults.at: ({kind!r}, {t!r}): kind must be one of "
+                                 f"{', '.join(KINDS)}, time >= 0 s")
         if self.restore_at is not None and self.cut_at is None:
             raise ValueError("Faults.restore_at needs cut_at (use cut=False to restore now)")
         if self.restore_at is not None and self.restore_at <= self.cut_at:
             raise ValueError(f"Faults.restore_at = {self.restore_at}: must be after "
                              f"cut_at = {self.cut_at}")
 
+    def on(self, kind: str, t: float) -> bool:
+        """Whether fault `kind` (KINDS) is on at time t, set or scheduled."""
+        flag = {"cut": self.cut, "mute": self.mute, "deaf": self.deaf_commands,
+                "weak": self.weak, "battery": False}[kind]
+        return flag or any(k == kind and t >= at for k, at in self.at)
+
+    def drain(self, t: float) -> float:
+        """Battery use (%/s while armed) at time t."""
+        return max(self.battery_drain, BATTERY_FAULT_DRAIN if self.on("battery", t) else 0.0)
+
     def link_dead(self, t: float) -> bool:
         """Whether the link is cut at time t (s since the swarm started)."""
-        if self.cut:
+        if self.on("cut", t):
             return True
         if self.cut_at is None or t < self.cut_at:
             return False
@@ -83,3 +108,20 @@ class LinkGate:
         if faults.loss > 0.0 and self._rng.random() < faults.loss:
             return None
         return faults.latency
+
+
+def parse_fault(text: str) -> tuple[int, str, float]:
+    """`SYSID:KIND@T` (T seconds after start, default 0) as (system id, kind, t);
+    ValueError saying what is wrong."""
+    head, _, when = text.partition("@")
+    sysid, sep, kind = head.partition(":")
+    try:
+        sid = int(sysid)
+        t = float(when) if when else 0.0
+    except ValueError:
+        raise ValueError(f"--fault {text!r}: expected SYSID:KIND@T, e.g. 2:deaf@10") from None
+    if not sep or kind not in KINDS:
+        raise ValueError(f"--fault {text!r}: KIND must be one of {', '.join(KINDS)}")
+    if not (1 <= sid <= 254) or not (0 <= t < math.inf):
+        raise ValueError(f"--fault {text!r}: SYSID in 1..254, T >= 0 s")
+    return sid, kind, t

@@ -10,7 +10,7 @@ waitForNextFrame / rigidBodies.) Frames come at fixed times k / rate on the swar
 (SimSwarm.elapsed); a consumer that falls behind gets the newest frame (older ones are
 gone, as with a real stream). A frame at time t reports each body's truth at
 t - latency, with Gaussian position noise (m, per axis) and, optionally, rotation noise
-(rad), in the chosen axes convention (sitl.frames: "zup" as ENU, "yup" as Motive's), so
+(rad), in the chosen axes convention (mission.frames: "zup" as ENU, "yup" as Motive's), so
 the consumer must convert back. Bodies can be dropped at random, occluded for a time,
 given an outlier jump, or be static (a marker not on a vehicle). Methods may be called
 from any thread; truth comes from SimVehicle.truth_at (thread-safe).
@@ -25,7 +25,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from sitl.frames import (
+from mission.frames import (
     AXES,
     enu_to_mocap,
     quat_enu_to_mocap,

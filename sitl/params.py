@@ -47,6 +47,12 @@ PARAMS: dict[str, tuple[int, float, float, float]] = {
     "MPC_Z_P": (REAL32, 1.0, 0.1, 1.5),
     "MPC_YAWRAUTO_MAX": (REAL32, 45.0, 5.0, 360.0),
     "RTL_RETURN_ALT": (REAL32, 60.0, 0.0, 150.0),
+    "RTL_DESCEND_ALT": (REAL32, 30.0, 0.0, 100.0),
+    # PX4's own geofence, from home (0: off); GF_ACTION: 0 none, 1 warning, 2 Hold,
+    # 3 Return, 4 Terminate, 5 Land.
+    "GF_ACTION": (INT32, 2, 0, 5),
+    "GF_MAX_HOR_DIST": (REAL32, 0.0, 0.0, 10000.0),
+    "GF_MAX_VER_DIST": (REAL32, 0.0, 0.0, 1000.0),
     # Battery: warning thresholds (fraction) and the action at them (0 Warning,
     # 1 Return, 2 Land, 3 Return at critical; any action lands at emergency).
     "BAT_LOW_THR": (REAL32, 0.15, 0.12, 0.5),

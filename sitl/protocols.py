@@ -8,12 +8,7 @@ acknowledged, and uploads of items are refused (MAV_MISSION_DENIED).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 from pymavlink.dialects.v20 import common as mav
-
-if TYPE_CHECKING:
-    from sitl.sim_vehicle import SimVehicle
 
 __all__ = ["handle_mission", "handle_param", "param_value"]
 
@@ -28,11 +23,11 @@ def _name(raw) -> str:
     return raw.split("\x00", 1)[0]
 
 
-def param_value(v: SimVehicle, name: str):
+def param_value(v, name: str):
     return v.mav.param_value_encode(*v.params.wire(name))
 
 
-def handle_param(v: SimVehicle, msg) -> None:
+def handle_param(v, msg) -> None:
     """Answer one parameter protocol message addressed to this vehicle."""
     kind, store = msg.get_type(), v.params
     if kind == "PARAM_REQUEST_LIST":
@@ -48,7 +43,7 @@ def handle_param(v: SimVehicle, msg) -> None:
             v.send([param_value(v, name)])
 
 
-def handle_mission(v: SimVehicle, msg) -> None:
+def handle_mission(v, msg) -> None:
     """Answer one mission protocol message: the mission is always empty."""
     kind = msg.get_type()
     src, comp = msg.get_srcSystem(), msg.get_srcComponent()

@@ -19,21 +19,14 @@ Ctrl-C or after `--duration`.
 
 from __future__ import annotations
 
-import argparse
 import os
 import shutil
 import signal
 import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
-from gcs.config import swarm_config_text, swarm_vehicles
-
 AIRFRAME = "10040"  # 10040_sihsim_quadx
-BASE_PORT = 14540
-SHARED_FROM = 10
 
 
 class Px4NotFound(RuntimeError):
@@ -52,10 +45,6 @@ def px4_build(px4_dir: str | None) -> Path:
         raise Px4NotFound(f"no PX4 SITL binary at {binary}: run `make px4_sitl_default` in "
                           f"{px4_dir} first (or use `swarmcap sitl` without PX4)")
     return build
-
-
-def offboard_port(i: int, base: int = BASE_PORT) -> int:
-    return base + min(i, SHARED_FROM - 1)
 
 
 def start_instances(build: Path, n: int, work: Path, fresh: bool = False,
@@ -94,55 +83,3 @@ def stop_instances(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
         deadline = time.monotonic() + wait
         while time.monotonic() < deadline and any(p.poll() is None for p in alive):
             time.sleep(0.05)
-
-
-def write_config(path: Path, n: int, spacing: float, host: str = "127.0.0.1") -> None:
-    """The ground station's configuration: instance i offset i * spacing m east."""
-    spawns = [(i * spacing, 0.0, 0.0) for i in range(n)]
-    urls = [f"udpin://{host}:{offboard_port(i)}" for i in range(n)]
-    path.write_text(swarm_config_text(swarm_vehicles(spawns, [i + 1 for i in range(n)], urls)))
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--vehicles", type=int, default=5, help="instances (the last: the target)")
-    p.add_argument("--px4-dir", default=os.environ.get("PX4_DIR"),
-                   help="PX4-Autopilot checkout (default: $PX4_DIR)")
-    p.add_argument("--work", default="px4-sitl", help="folder of the instance_i folders")
-    p.add_argument("--fresh", action="store_true", help="clear each instance's parameters/logs")
-    p.add_argument("--spacing", type=float, default=2.0, help="m between places, east")
-    p.add_argument("--speed-factor", type=float, default=None, help="PX4_SIM_SPEED_FACTOR")
-    p.add_argument("--config-out", default="swarm.toml", help="configuration to write")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many s")
-
-
-def main(args: argparse.Namespace) -> int:
-    if not 2 <= args.vehicles <= 254:
-        print(f"swarmcap px4: --vehicles {args.vehicles}: must be in 2..254", file=sys.stderr)
-        return 2
-    try:
-        build = px4_build(args.px4_dir)
-    except Px4NotFound as e:
-        print(f"swarmcap px4: {e}", file=sys.stderr)
-        return 2
-    work = Path(args.work)
-    procs = start_instances(build, args.vehicles, work, args.fresh, args.speed_factor)
-    write_config(Path(args.config_out), args.vehicles, args.spacing)
-    print(f"{args.vehicles} PX4 SITL instances in {work}/instance_*; configuration: "
-          f"{args.config_out}; Ctrl-C stops them", flush=True)
-    stop = threading.Event()
-    previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
-    try:
-        deadline = None if args.duration is None else time.monotonic() + args.duration
-        while not stop.wait(0.5):
-            if deadline is not None and time.monotonic() >= deadline:
-                break
-            dead = [i for i, p in enumerate(procs) if p.poll() is not None]
-            if dead:
-                print(f"swarmcap px4: instance {dead[0]} exited (see "
-                      f"{work}/instance_{dead[0]}/px4.log)", file=sys.stderr)
-                break
-    finally:
-        signal.signal(signal.SIGINT, previous)
-        stop_instances(procs)
-    print("all instances stopped")
-    return 0

@@ -28,10 +28,7 @@ from typing import NamedTuple
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from sitl.autopilot import Autopilot, Setpoint
-from sitl.commands import Command, handle_command
-from sitl.faults import Faults, LinkGate
-from sitl.frames import (
+from mission.frames import (
     GeoRef,
     enu_to_ned,
     euler_from_accel,
@@ -39,6 +36,9 @@ from sitl.frames import (
     quaternion_from_euler,
     yaw_from_quat_ned,
 )
+from sitl.autopilot import Autopilot, Setpoint
+from sitl.commands import Command, handle_command
+from sitl.faults import WEAK_HEIGHT, Faults, LinkGate
 from sitl.params import ParamStore
 from sitl.protocols import MISSION_MESSAGES, PARAM_MESSAGES, handle_mission, handle_param
 from sitl.spec import VehicleSpec
@@ -111,7 +111,7 @@ class SimVehicle:
         self._clock = clock
         self.params = ParamStore({"MAV_SYS_ID": self.system_id, **spec.params})
         self.autopilot = Autopilot(spec.spawn, self.params, spec.model,
-                                   math.radians(spec.yaw_deg), spec.boot_time)
+                                   math.radians(spec.yaw_deg), spec.boot_time, spec.alt_bias)
         self.mav = mav.MAVLink(None, srcSystem=self.system_id, srcComponent=1)
         self.mav.robust_parsing = True
         self.telemetry = Telemetry(self.autopilot, georef, self.mav)
@@ -249,7 +249,8 @@ class SimVehicle:
 
     def send(self, messages, delay: float = 0.0) -> None:
         """Pack and send messages (bundled), through the downlink faults."""
-        if not messages or self.faults.mute or self._transport is None:
+        if (not messages or self._transport is None
+                or self.faults.on("mute", self._clock())):
             return
         bundles, size = [[]], 0
         for m in messages:
@@ -302,7 +303,9 @@ class SimVehicle:
     def tick(self, dt: float) -> None:
         """One fixed step: physics and logic, then every stream that is due."""
         ap = self.autopilot
-        ap.battery_drain = self.faults.battery_drain
+        now = self._clock()
+        ap.battery_drain = self.faults.drain(now)
+        ap.max_height = WEAK_HEIGHT if self.faults.on("weak", now) else math.inf
         ap.step(dt)
         self._record_truth()
         out = []
@@ -373,7 +376,7 @@ class SimVehicle:
             if msg.target_system == 0:
                 self.send([self.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
                                                 msg.get_srcComponent())])
-        elif self.faults.deaf_commands:
+        elif self.faults.on("deaf", self._clock()):
             return
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             handle_command(self, Command.from_message(msg))

@@ -20,10 +20,15 @@ from sitl.faults import Faults
 from sitl.params import ParamStore
 from sitl.telemetry import STREAMS
 
-__all__ = ["PX4_BASE_PORT", "VehicleSpec", "px4_specs"]
+__all__ = ["PX4_BASE_PORT", "VehicleSpec", "offboard_port", "px4_specs"]
 
-PX4_BASE_PORT = 14540
+PX4_BASE_PORT = 14540  # PX4 SITL instance 0's offboard API port
 SHARED_FROM = 10  # PX4: instances >= 10 share the last offboard port, base + 9
+
+
+def offboard_port(instance: int, base: int = PX4_BASE_PORT) -> int:
+    """The ground station's port PX4 SITL instance `instance` sends to."""
+    return base + min(instance, SHARED_FROM - 1)
 
 
 @dataclass(frozen=True)
@@ -46,6 +51,9 @@ class VehicleSpec:
     first_mode_ack: the immediate ack of mode changes before commander's answer
     (MAV_RESULT_ACCEPTED as PX4, MAV_RESULT_IN_PROGRESS, or None for one ack only).
     seed: random seed of the packet loss.
+    alt_bias: m, the height estimate's error with GPS (PX4's barometer puts its local
+    origin up to about a metre off the ground at home): the local position reports the
+    true height plus this; vision-mode vehicles take their height from vision instead.
     """
 
     instance: int = 0
@@ -65,6 +73,7 @@ class VehicleSpec:
     model: VehicleParams = field(default_factory=VehicleParams)
     first_mode_ack: int | None = mav.MAV_RESULT_ACCEPTED
     seed: int | None = None
+    alt_bias: float = 0.0
 
     def __post_init__(self) -> None:
         def bad(name, why):
@@ -91,6 +100,8 @@ class VehicleSpec:
                 ipaddress.ip_address(getattr(self, name))
             except ValueError:
                 bad(name, "must be an IP address")
+        if not (isinstance(self.alt_bias, int | float) and abs(self.alt_bias) <= 5.0):
+            bad("alt_bias", "must be a number in [-5, 5] m")
         if not 0.0 <= self.boot_time <= 120.0:
             bad("boot_time", "must be in [0, 120] s")
         if not 20.0 <= self.physics_rate <= 1000.0:
@@ -116,7 +127,7 @@ class VehicleSpec:
         """The ground station's port this vehicle sends to."""
         if self.remote_port is not None:
             return self.remote_port
-        return self.base_port + min(self.instance, SHARED_FROM - 1)
+        return offboard_port(self.instance, self.base_port)
 
     @property
     def local(self) -> int:

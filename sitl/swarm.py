@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable, Iterable
 from typing import TypeVar
 
-from sitl.frames import GeoRef
+from mission.frames import GeoRef
 from sitl.sim_vehicle import SimVehicle
 from sitl.spec import VehicleSpec
 

@@ -20,8 +20,8 @@ import time
 
 from pymavlink.dialects.v20 import common as mav
 
+from mission.frames import GeoRef, enu_to_ned, euler_from_accel, quaternion_from_euler
 from sitl.autopilot import Autopilot
-from sitl.frames import GeoRef, enu_to_ned, euler_from_accel, quaternion_from_euler
 from sitl.modes import base_mode
 
 __all__ = ["STREAMS", "Telemetry"]
@@ -152,12 +152,13 @@ class Telemetry:
         ap = self.ap
         if ap.vision_mode:
             return None
-        lat, lon, alt = self.geo.to_geodetic(ap.position)
+        nav = ap.nav_position
+        lat, lon, alt = self.geo.to_geodetic(nav)
         vn, ve, vd = enu_to_ned(ap.velocity)
         hdg = int(round(math.degrees(ap.yaw) * 100)) % 36000
         return self.mav.global_position_int_encode(
             self._ms(), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-            int(round((ap.position[2] - ap.home[2]) * 1000)), int(round(vn * 100)),
+            int(round((nav[2] - ap.home[2]) * 1000)), int(round(vn * 100)),
             int(round(ve * 100)), int(round(vd * 100)), hdg)
 
     def gps_raw_int(self):

@@ -30,13 +30,13 @@ def ring_positions(n: int, r: float, centre=(0.0, 0.0, 2.0), phase: float = 0.0)
 
 @pytest.fixture(scope="session")
 def recorded_flight(tmp_path_factory) -> tuple[Path, dict]:
-    """(path, summary) of one recorded flight: `gcs.run.fly` with 3 capture UAVs and the
+    """(path, summary) of one recorded flight: `gcs.cli.run.fly` with 3 capture UAVs and the
     target, simulated PX4 vehicles on free loopback ports, 14 s of mission (it captures)."""
     import asyncio
 
     from conftest_sitl import free_udp_ports
 
-    from gcs.run import fly, sim_layout
+    from gcs.cli.run import fly, sim_layout
     from sitl.swarm import SimSwarm
 
     path = tmp_path_factory.mktemp("recording") / "flight.mcap"

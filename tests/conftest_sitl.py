@@ -96,3 +96,46 @@ async def ground_station(ports, system_ids, timeout: float = 10.0):
             links[sid] = Link(s, TelemetryAsync(s), ActionAsync(s), OffboardAsync(s),
                               ParamAsync(s), MavlinkDirectAsync(s))
         yield links
+
+
+class Watch:
+    """An observer of a flight for tests: every record, event and status it publishes."""
+
+    def __init__(self) -> None:
+        self.records: list = []
+        self.events: list = []
+        self.status: list = []
+
+    def on_tick(self, record) -> None:
+        self.records.append(record)
+
+    def on_event(self, event) -> None:
+        self.events.append(event)
+
+    def on_status(self, mode, vehicles) -> None:
+        self.status.append((mode, vehicles))
+
+    @property
+    def last(self):
+        return self.records[-1]
+
+    def texts(self) -> list[str]:
+        return [e.text for e in self.events]
+
+
+async def airborne(cfg, links=None, log=None, connect_fn=None, preflight_timeout=20.0):
+    """Connect (unless `links` = (instances, links) is given), build a Flight with a Watch,
+    and take it through pre-flight, arming, take-off and offboard: (instances, links,
+    flight, watch), flying."""
+    from gcs.flight.lifecycle import Flight
+    from gcs.flight.link import connect
+
+    instances, links = links if links is not None else await (connect_fn or connect)(cfg)
+    flight = Flight(cfg, links, log=log)
+    watch = Watch()
+    flight.observe(watch)
+    assert await flight.preflight(preflight_timeout) == []
+    await flight.arm()
+    await flight.takeoff()
+    await flight.start_offboard()
+    return instances, links, flight, watch

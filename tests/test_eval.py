@@ -67,7 +67,7 @@ def test_plots_are_written(tmp_path, capsys):
 
 def test_config_overrides_only_what_it_sets(tmp_path):
     from gcs.cli import build_parser
-    from gcs.evaluate import _plan
+    from gcs.cli.analysis import _plan
     from mission.methods import variant_params
 
     f = tmp_path / "m.toml"

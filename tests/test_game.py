@@ -350,10 +350,10 @@ def test_bad_input_raises(kwargs, match):
         solve_game(**args)
 
 
-@pytest.mark.parametrize("kwargs,match", [({"rp": 0.0}, "rp and re must be > 0"),
-                                          ({"re": -1.0}, "rp and re must be > 0"),
-                                          ({"s1": math.nan}, "s1 must be finite"),
-                                          ({"s2": "a"}, "s2 must be a number")])
+@pytest.mark.parametrize("kwargs,match", [({"rp": 0.0}, "rp = 0.0: must be > 0"),
+                                          ({"re": -1.0}, "re = -1.0: must be > 0"),
+                                          ({"s1": math.nan}, "s1 = nan: must be a number"),
+                                          ({"s2": "a"}, "s2 = .a.: must be a number")])
 def test_bad_weights_raise(kwargs, match):
     with pytest.raises(ValueError, match=match):
         GameWeights(**kwargs)

@@ -20,16 +20,17 @@ role = "target"
 url = "udpin://0.0.0.0:14541"
 system_id = 2
 
-[safety]
+[flight]
 takeoff_altitude = 2.5
-min_separation = 0.4
-geofence_lo = [-8.0, -8.0, 0.5]
-geofence_hi = [8.0, 8.0, 5.0]
 
 [mission]
 method = "paper"
 [mission.pipeline]
 v_e = 0.6
+r_s = 0.2
+[mission.arena]
+lo = [-8.0, -8.0, 0.5]
+hi = [8.0, 8.0, 5.0]
 """
 
 
@@ -40,8 +41,9 @@ def test_good_config(tmp_path):
     assert [v.name for v in cfg.captures] == ["c1"] and cfg.target.name == "t"
     assert cfg.captures[0].origin == (-7.0, 0.0, 0.0)
     assert cfg.mission.method == "paper" and cfg.mission.pipeline.v_e == 0.6
-    # The safety table sets the mission's arena and safety radius.
-    assert cfg.mission.arena.hi == (8.0, 8.0, 5.0) and cfg.mission.pipeline.r_s == 0.2
+    # The geofence is the mission's arena, one quantity in one place.
+    assert cfg.geofence == ((-8.0, -8.0, 0.5), (8.0, 8.0, 5.0))
+    assert cfg.mission.pipeline.r_s == 0.2 and cfg.flight.takeoff_altitude == 2.5
 
 
 @pytest.mark.parametrize("change, words", [
@@ -50,8 +52,18 @@ def test_good_config(tmp_path):
     (('role = "target"', 'role = "chaser"'), "vehicle[1].role = 'chaser'"),
     (('url = "udpin://0.0.0.0:14541"', 'url = "14541"'), "vehicle[1].url = '14541'"),
     (('origin = [-7.0, 0.0, 0.0]', 'origin = [1, 2]'), "vehicle[0].origin"),
-    (('takeoff_altitude = 2.5', 'takeoff_altitude = 500'), "safety.takeoff_altitude = 500"),
-    (('takeoff_altitude = 2.5', 'altitude = 2'), "safety.altitude: unknown key"),
+    (('takeoff_altitude = 2.5', 'takeoff_altitude = 500'), "flight.takeoff_altitude = 500"),
+    (('takeoff_altitude = 2.5', 'altitude = 2'), "flight.altitude: unknown key"),
+    # across fields: each one line naming the field and why
+    (('takeoff_altitude = 2.5', 'takeoff_altitude = 50'),
+     "flight.takeoff_altitude = 50.0: must be inside the held geofence, in [1.5, 4] m"),
+    (('[flight]', '[mission.safety]\nfence_margin = 3.0\n[flight]'),
+     "mission.safety.fence_margin = 3.0: must be < 2.25 m, half the arena's smallest side"),
+    (('takeoff_altitude = 2.5', 'takeoff_altitude = 2.5\nwatchdog_timeout = 2.0'),
+     "flight.watchdog_timeout = 2.0: must be < flight.link_timeout (1 s)"),
+    (('origin = [-7.0, 0.0, 0.0]', 'origin = [-9.0, 0.0, 0.0]'),
+     "vehicle[0].origin = (-9.0, 0.0, 0.0): must be inside the geofence"),
+    (('[flight]', '[safety]'), "safety: moved: [safety] is now [flight]"),
     (('v_e = 0.6', 'v_e = 9.0'), "mission.pipeline.v_e = 9.0"),
     (('v_e = 0.6', 'wheel = 1'), "mission.pipeline.wheel: unknown key"),
 ])

@@ -1,4 +1,4 @@
-"""EKF2's vision parameters (gcs.ekf): the rules, and the check and fix over MAVLink on
+"""EKF2's vision parameters (gcs.flight.ekf): the rules, and the check and fix over MAVLink on
 simulated vehicles (PX4's parameter protocol through MAVSDK's param plugin)."""
 
 from __future__ import annotations
@@ -8,10 +8,11 @@ import asyncio
 import pytest
 from conftest_sitl import free_udp_ports
 
+from gcs.cli.run import sim_layout
 from gcs.config import MocapConfig
-from gcs.ekf import EV_HPOS, EV_VEL, EV_VPOS, EV_YAW, ParamRule, check_vehicles, mocap_rules
-from gcs.link import connect
-from gcs.run import sim_layout
+from gcs.flight.ekf import EV_HPOS, EV_VEL, EV_VPOS, EV_YAW, mocap_rules
+from gcs.flight.link import connect
+from gcs.flight.px4params import ParamRule, check_vehicles
 from sitl.swarm import SimSwarm
 
 

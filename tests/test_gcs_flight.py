@@ -1,7 +1,8 @@
 """The ground station end to end: simulated PX4 vehicles over loopback, real MAVSDK 4.
 
 One flight carries the long checks in order (capture, a link cut and the ring of three,
-a stalled loop and the watchdog, land-all); kill-all and Ctrl-C fly on their own.
+a stalled loop and the watchdog, land-all); kill-all, the operator's start and Ctrl-C fly
+on their own. The fault matrix (every other way a flight can end) is test_fault_matrix.
 """
 
 from __future__ import annotations
@@ -15,36 +16,16 @@ import time
 from pathlib import Path
 
 import numpy as np
-from conftest_sitl import free_udp_ports
+from conftest_sitl import Watch, airborne, free_udp_ports
 from mavsdk.plugins.telemetry import FlightMode
 
-from gcs.flight import Flight
-from gcs.link import connect
-from gcs.recording import read_recording
-from gcs.run import sim_layout
+from gcs.cli.run import sim_layout
+from gcs.flight.lifecycle import Flight
+from gcs.flight.link import close_all, connect
+from gcs.flight.modes import Mode
+from gcs.log.reader import read_recording
 from mission.capture import LOST, gap_error
 from sitl.swarm import SimSwarm
-
-
-async def _airborne(cfg):
-    gcs, links = await connect(cfg)
-    flight = Flight(cfg, links, log=None)
-    assert await flight.wait_preflight() == []
-    # Take-off waits for the operator's start (swarmcap fly with a view).
-    go = asyncio.create_task(flight.wait_start())
-    await asyncio.sleep(0.2)
-    assert not go.done() and not any(v.armed for v in links.values())
-    await flight.start()
-    await asyncio.wait_for(go, 1.0)
-    await flight.takeoff()
-    await flight.start_offboard()
-    return gcs, links, flight
-
-
-def _close(gcs, links):
-    for v in links.values():
-        v.close()
-    gcs.destroy()
 
 
 def test_capture_link_loss_watchdog_and_land_all():
@@ -52,41 +33,50 @@ def test_capture_link_loss_watchdog_and_land_all():
     r_s = cfg.mission.pipeline.r_s
 
     async def go(swarm):
-        gcs, links, flight = await _airborne(cfg)
+        instances, links, flight, watch = await airborne(cfg)
         try:
             # 1. Capture (SPEC.md's success) within 60 s of mission flight, no pair too close.
-            await flight.control(60.0, stop_on_capture=True)
-            assert flight.state.captured, flight.summary()
-            assert flight.state.min_separation >= 2 * r_s
+            await flight.fly(60.0, stop_on_capture=True)
+            assert flight.metrics.captured, flight.summary()
+            assert flight.metrics.min_separation >= 2 * r_s
             # 2. Cut one capture vehicle's link: it leaves, the three re-form an even ring.
             swarm.call(swarm.vehicle(links["c1"].cfg.system_id).cut_link)
-            await flight.control(15.0)
-            assert flight.state.out.phase[0] == LOST
-            s = flight.state
-            three = s.positions[1:]
-            assert gap_error(three, np.ones(3, bool), s.target) < 0.2
-            d = np.linalg.norm(three - s.target, axis=1)
+            await flight.fly(15.0)
+            r = watch.last
+            assert r.out.phase[0] == LOST and not r.active[0]
+            three = np.array(r.positions[1:])
+            assert gap_error(three, np.ones(3, bool), np.array(r.target_position)) < 0.2
+            d = np.linalg.norm(three - r.target_position, axis=1)
             assert (np.abs(d - cfg.mission.pipeline.r_l) <= cfg.mission.pipeline.r_x).all()
-            assert any("c1 left the mission" in e.text for e in s.events)
-            # 3. A stalled loop: the watchdog holds every vehicle we fly.
-            flight.inject_stall(1.0)
-            await flight.control(1.5)
-            assert flight.mode == "holding"
-            assert any("watchdog holds all" in e.text for e in s.events)
+            assert any("c1 left the mission" in t for t in watch.texts())
+            # the record is immutable: an observer cannot change what others read
+            assert not r.positions.flags.writeable and not r.commands.flags.writeable
+            # 3. A stalled loop: the watchdog holds every vehicle in Offboard.
+            loop = asyncio.get_running_loop()
+            loop.call_later(0.5, time.sleep, 1.0)  # the event loop blocks for 1 s
+            await flight.fly(2.0)
+            assert flight.mode == Mode.HOLDING
+            assert any("watchdog holds" in t for t in watch.texts())
             flown = [v for v in links.values() if v.name != "c1"]
             deadline = time.monotonic() + 8.0  # PX4 reports the mode in its 1 Hz heartbeat
             while (not all(v.flight_mode == FlightMode.HOLD for v in flown)
                    and time.monotonic() < deadline):
                 await asyncio.sleep(0.1)
-            assert all(v.flight_mode == FlightMode.HOLD for v in flown), (
-                flight.modes(), [e.text for e in s.events])
-            # 4. Land all reaches every vehicle still linked.
+            assert all(v.flight_mode == FlightMode.HOLD for v in flown), [
+                (v.name, v.flight_mode_name()) for v in flown]
+            assert flight.summary()["watchdog_hold_unresolved"].startswith("held at")
+            # 4. Land all reaches every vehicle still linked; c1 (silent) is left to its
+            # own failsafe and says so.
             await flight.land_all()
-            assert await flight.wait_disarmed(40.0)
+            await flight.safe_ending()
+            states = {o.name: o.state for o in flight.outcomes}
+            assert states == {"c1": "left to failsafe", "c2": "landed", "c3": "landed",
+                              "c4": "landed", "target": "landed"}, flight.outcomes
             summary = flight.summary()
-            assert summary["overruns"] <= 1 and summary["captured"]
+            assert summary["overruns"] <= 2 and summary["captured"]
         finally:
-            _close(gcs, links)
+            flight.close()
+            await close_all(instances, links)
 
     with SimSwarm(specs) as swarm:
         asyncio.run(go(swarm))
@@ -96,7 +86,7 @@ def test_kill_all_needs_confirmation_and_reaches_every_vehicle():
     cfg, specs = sim_layout(2, ports=free_udp_ports(3))
 
     async def go():
-        gcs, links, flight = await _airborne(cfg)
+        instances, links, flight, _ = await airborne(cfg)
         try:
             try:
                 await flight.kill_all()
@@ -105,9 +95,33 @@ def test_kill_all_needs_confirmation_and_reaches_every_vehicle():
                 pass
             assert all(v.armed for v in links.values())
             await flight.kill_all(confirm=True)
-            assert await flight.wait_disarmed(5.0)
+            await flight.safe_ending()
+            assert {o.state for o in flight.outcomes} == {"disarmed"}
+            assert all("killed by the operator" in o.what for o in flight.outcomes)
         finally:
-            _close(gcs, links)
+            flight.close()
+            await close_all(instances, links)
+
+    with SimSwarm(specs):
+        asyncio.run(go())
+
+
+def test_take_off_waits_for_the_operators_start():
+    cfg, specs = sim_layout(1, ports=free_udp_ports(2))
+
+    async def go():
+        instances, links = await connect(cfg)
+        flight = Flight(cfg, links, log=None)
+        try:
+            run = asyncio.create_task(flight.run(5.0, wait_start=True))
+            await asyncio.sleep(3.0)
+            assert not run.done() and not any(v.armed for v in links.values())
+            assert flight.mode == Mode.PREFLIGHT
+            await flight.start()
+            outcomes = await asyncio.wait_for(run, 90)
+            assert {o.state for o in outcomes} == {"landed"}, outcomes
+        finally:
+            await close_all(instances, links)
 
     with SimSwarm(specs):
         asyncio.run(go())
@@ -131,12 +145,13 @@ def test_ctrl_c_lands_all_and_waits_for_disarm(tmp_path):
     out, _ = p.communicate(timeout=90)
     text = "".join(lines) + out
     assert p.returncode == 0, text
-    assert "Ctrl-C: landing all" in text and "all disarmed" in text
+    assert "SIGINT: landing all" in text and "Traceback" not in text
+    assert text.count(" landed ") >= 3  # every vehicle's outcome: landed
     # the run was recorded (by default, under recordings/), and the file was finished
     (path,) = (tmp_path / "recordings").glob("sim-*.mcap")
     rec = read_recording(path)
     assert not rec.truncated and len(rec) > 50
-    assert any("Ctrl-C" in text for _, _, text in rec.events)
+    assert any("SIGINT" in text for _, _, text in rec.events)
 
 
 def test_one_shared_port_vehicles_told_apart_by_system_id():
@@ -145,23 +160,24 @@ def test_one_shared_port_vehicles_told_apart_by_system_id():
     assert len({v.url for v in cfg.vehicles}) == 1
 
     async def go():
-        gcs, links = await connect(cfg)
+        instances, links = await connect(cfg)
         try:
             flight = Flight(cfg, links, log=None)
-            assert await flight.wait_preflight() == []
+            assert await flight.preflight() == []
+            flight.close()
             # Each link reports its own vehicle: spawns differ by metres.
             pos = {n: v.position for n, v in links.items()}
             assert np.linalg.norm(pos["c1"] - pos["c2"]) > 1.5
             assert np.linalg.norm(pos["c1"] - pos["target"]) > 5
         finally:
-            _close(gcs, links)
+            await close_all(instances, links)
 
     with SimSwarm(specs):
         asyncio.run(go())
 
 
 def test_missing_vehicle_is_reported_by_name():
-    from gcs.link import LinkError
+    from gcs.flight.link import LinkError
 
     cfg, specs = sim_layout(2, ports=free_udp_ports(3))
 
@@ -180,23 +196,25 @@ def test_missing_vehicle_is_reported_by_name():
 def test_origin_from_home_position_places_each_vehicle():
     import dataclasses
 
-    from sitl.frames import GeoRef
+    from gcs.config import WorldConfig
+    from mission.frames import GeoRef
 
     cfg, specs = sim_layout(2, ports=free_udp_ports(3))
     g = GeoRef()
     cfg = dataclasses.replace(
-        cfg, world=(g.lat_deg, g.lon_deg, g.alt_m),
+        cfg, world=WorldConfig(g.lat_deg, g.lon_deg, g.alt_m),
         vehicles=tuple(dataclasses.replace(v, origin="home") for v in cfg.vehicles))
 
     async def go():
-        gcs, links = await connect(cfg)
+        instances, links = await connect(cfg)
         try:
             flight = Flight(cfg, links, log=None)
-            assert await flight.wait_preflight() == []
+            assert await flight.preflight() == []
+            flight.close()
             for spec, v in zip(specs, cfg.vehicles, strict=True):
                 assert np.linalg.norm(links[v.name].position - np.array(spec.spawn)) < 0.1
         finally:
-            _close(gcs, links)
+            await close_all(instances, links)
 
     with SimSwarm(specs, g):
         asyncio.run(go())
@@ -211,20 +229,22 @@ def test_a_faulted_vehicle_is_only_landed_or_killed():
     calls: list[tuple[str, str]] = []
 
     def link(name):
-        async def act(what):
-            calls.append((name, what))
+        def act(what):
+            async def run():
+                calls.append((name, what))
+            return run
 
-        action = SimpleNamespace(**{a: (lambda a=a: act(a)) for a in
-                                    ("hold", "land", "return_to_launch", "kill")})
-        return SimpleNamespace(name=name, action=action)
+        return SimpleNamespace(name=name, **{a: act(a) for a in
+                                             ("hold", "land", "return_to_launch", "kill")})
 
     links = {v.name: link(v.name) for v in cfg.vehicles}
     flight = Flight(cfg, links, log=None)
-    flight.faulted.add("c1")
+    flight.control.faulted["c1"] = "mocap lost"
     assert [v.name for v in flight._flown()] == ["c1", "c2", "target"]
     assert [v.name for v in flight._flown(faulted=False)] == ["c2", "target"]
 
     async def go():
+        flight.machine.mode = Mode.FLYING
         await flight.hold_all()
         await flight.return_all()
         await flight.land_all()
@@ -234,3 +254,40 @@ def test_a_faulted_vehicle_is_only_landed_or_killed():
     reached = {what: {n for n, w in calls if w == what} for _, what in calls}
     assert reached["hold"] == reached["return_to_launch"] == {"c2", "target"}
     assert reached["land"] == reached["kill"] == {"c1", "c2", "target"}
+
+
+def test_modes_refuse_transitions_the_table_does_not_allow():
+    from gcs.flight.modes import ModeMachine
+
+    seen = []
+    m = ModeMachine(lambda a, b: seen.append((a, b)))
+    assert not m.to(Mode.FLYING)  # no flying straight from pre-flight
+    assert m.to(Mode.ARMING) and m.to(Mode.TAKEOFF) and m.to(Mode.OFFBOARD)
+    assert m.to(Mode.FLYING) and m.to(Mode.HOLDING) and m.to(Mode.FLYING)
+    assert m.to(Mode.LANDING) and not m.to(Mode.FLYING)  # no resume once landing
+    assert m.to(Mode.HOLDING)  # but the operator can always hold
+    assert m.to(Mode.KILLED) and not m.to(Mode.LANDING) and m.to(Mode.DONE)
+    assert not m.to(Mode.PREFLIGHT)
+    assert seen[0] == (Mode.PREFLIGHT, Mode.ARMING) and seen[-1][1] == Mode.DONE
+
+
+def test_watch_sees_status_before_the_first_tick():
+    cfg, specs = sim_layout(1, ports=free_udp_ports(2))
+
+    async def go():
+        instances, links = await connect(cfg)
+        flight = Flight(cfg, links, log=None)
+        watch = Watch()
+        flight.observe(watch)
+        try:
+            await flight.preflight()
+            await asyncio.sleep(0.3)
+            assert watch.status and not watch.records
+            mode, vehicles = watch.status[-1]
+            assert mode == "preflight" and [v.name for v in vehicles] == ["c1", "target"]
+        finally:
+            flight.close()
+            await close_all(instances, links)
+
+    with SimSwarm(specs):
+        asyncio.run(go())

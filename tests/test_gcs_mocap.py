@@ -1,5 +1,5 @@
 """The mocap path end to end: simulated mocap (sitl.mocap_sim: noise, latency, dropouts)
-through gcs.mocap and MAVSDK's mocap plugin to simulated vehicles that fly on vision.
+through gcs.flight.mocap and MAVSDK's mocap plugin to simulated vehicles that fly on vision.
 
 One flight carries the long checks: 3 capture UAVs on vision capture a target nobody
 links to (an "adversary" ground station flies it in a circle; we only see it in the
@@ -24,11 +24,11 @@ from conftest_sitl import free_udp_ports, ground_station
 from mavsdk.asyncio.plugins.offboard import VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode
 
-from gcs.flight import Flight
-from gcs.link import connect_isolated
-from gcs.run import SIM_MOCAP, _start_mocap, sim_layout
+from gcs.cli.run import SIM_MOCAP, _start_mocap, sim_layout
+from gcs.flight.lifecycle import Flight
+from gcs.flight.link import connect_isolated
 from mission.capture import LOST
-from sitl.frames import quat_enu_flu_to_ned_frd
+from mission.frames import quat_enu_flu_to_ned_frd
 from sitl.mocap_sim import SimMocap
 from sitl.swarm import SimSwarm
 

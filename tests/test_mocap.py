@@ -1,4 +1,4 @@
-"""gcs.mocap without vehicles: libmotioncapture's mock backend, known poses in both axis
+"""gcs.flight.mocap without vehicles: libmotioncapture's mock backend, known poses in both axis
 conventions, stale/lost detection and its safe action, outlier rejection, the send rate."""
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from gcs.config import ConfigError, MocapConfig, from_dict
-from gcs.mocap import MocapError, MocapFusion, open_source, pose_covariance
-from sitl.frames import (
+from gcs.flight.mocap import MocapError, MocapFusion, open_source, pose_covariance
+from mission.frames import (
     enu_to_mocap,
     euler_from_quat_ned,
     quat_enu_to_mocap,
@@ -283,8 +283,7 @@ def test_sources_and_config():
         ({}, "vehicle[1]: a target without url and system_id needs a [mocap] table"),
         ({"mocap": {"system": "kinect"}}, "mocap.system = 'kinect': must be one of"),
         ({"mocap": {"system": "vicon"}}, "mocap.host: missing"),
-        ({"mocap": {"system": "sim", "rate": 20}}, "mocap.rate = 20: must be a number in "
-                                                   "[50.0, 1000.0]"),
+        ({"mocap": {"system": "sim", "rate": 20}}, "mocap.rate = 20: must be in [50, 1000]"),
         ({"mocap": {"system": "sim", "axes": "xup"}}, "mocap.axes = 'xup'"),
         ({"mocap": {"system": "sim", "lost_action": "kill"}}, "mocap.lost_action = 'kill'"),
         ({"mocap": {"system": "sim", "stale": 0.6}}, "mocap.lost = 0.5: must be greater"),

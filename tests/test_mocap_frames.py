@@ -1,4 +1,4 @@
-"""Mocap axis conventions and the quaternion conversions to PX4's NED/FRD (sitl.frames)."""
+"""Mocap axis conventions and the quaternion conversions to PX4's NED/FRD (mission.frames)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sitl.frames import (
+from mission.frames import (
     enu_to_mocap,
     enu_to_ned,
     euler_from_quat_ned,

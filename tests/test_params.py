@@ -8,7 +8,7 @@ from mission.params import MissionParams, ParamError, from_dict, load_params
 
 
 def test_defaults_are_valid_and_match_spec():
-    p = MissionParams().validate()
+    p = MissionParams()
     assert (p.pipeline.r_s, p.pipeline.r_a, p.pipeline.r_l, p.pipeline.r_x) == (
         0.15, 0.6, 1.5, 0.5)
     assert p.pipeline.v_max == 5.0 and p.pipeline.v_e == 0.5

@@ -16,8 +16,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from gcs.record import MISSION, SCENE, TF, pose_topic, state_topic
-from gcs.recording import RecordingError, read_recording
+from gcs.log.reader import RecordingError, read_recording
+from gcs.log.writer import MISSION, SCENE, TF, pose_topic, state_topic
 
 SWARMCAP = Path(sys.executable).with_name("swarmcap")
 
@@ -172,8 +172,8 @@ def test_sigkill_leaves_a_readable_file(tmp_path):
 def test_mocap_frames_are_recorded_raw_and_converted(tmp_path):
     from types import SimpleNamespace
 
-    from gcs.record import MOCAP, Recorder
-    from gcs.run import sim_layout
+    from gcs.cli.run import sim_layout
+    from gcs.log.writer import MOCAP, Recorder
 
     cfg, _ = sim_layout(1, ports=[1, 2])
     flight = SimpleNamespace(cfg=cfg, log=None)

@@ -14,8 +14,8 @@ import pytest
 
 from gcs.cli import build_parser
 from gcs.cli import main as cli_main
-from gcs.recording import Recording, read_recording
-from gcs.report import flight_metrics, timeline, write_report
+from gcs.log.reader import Recording, read_recording
+from gcs.log.report import flight_metrics, timeline, write_report
 from mission.capture import APPROACH, PIPELINE, PURSUIT
 
 PNGS = ("trajectories_top", "trajectories_3d", "distance_to_target", "speeds", "separation",
@@ -281,7 +281,7 @@ def test_truncated_recording_warns_and_reports_what_was_read(recorded_flight, tm
 
 
 def test_thinning_keeps_the_closest_approach():
-    from gcs.plots import bin_min, stride
+    from gcs.analysis.plots import bin_min, stride
 
     x = np.ones((10_001, 2))
     x[5003, 1] = 0.1

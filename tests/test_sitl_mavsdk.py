@@ -26,9 +26,9 @@ from mavsdk.asyncio.plugins.offboard import (
 )
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
 
+from mission.frames import GeoRef
 from mission.vehicle import VehicleModel
 from sitl.faults import Faults
-from sitl.frames import GeoRef
 from sitl.modes import Mode
 from sitl.params import PARAMS
 from sitl.spec import VehicleSpec

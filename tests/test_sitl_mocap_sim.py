@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest_sitl import free_udp_ports
 
-from sitl.frames import (
+from mission.frames import (
     mocap_to_enu,
     quat_enu_flu_to_ned_frd,
     quat_mocap_to_enu,

@@ -11,10 +11,10 @@ import pytest
 from conftest_sitl import free_udp_ports
 from pymavlink.dialects.v20 import common as mav
 
-from sitl import cli
+from gcs.cli import sitl as cli
+from mission.frames import GeoRef, enu_to_ned, euler_from_accel, ned_to_enu, quaternion_from_euler
 from sitl.failsafe import DISARM, battery_action, data_link_loss_action, offboard_loss_action
 from sitl.faults import Faults, LinkGate
-from sitl.frames import GeoRef, enu_to_ned, euler_from_accel, ned_to_enu, quaternion_from_euler
 from sitl.modes import Mode, base_mode, custom_mode
 from sitl.params import INT32, ParamStore, decode_value, encode_value
 from sitl.spec import VehicleSpec, px4_specs

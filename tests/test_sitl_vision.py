@@ -27,7 +27,7 @@ from mavsdk.asyncio.plugins.mocap import AngularVelocityBody as AngularVelocity
 from mavsdk.asyncio.plugins.offboard import VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
 
-from sitl.frames import enu_to_ned, quat_enu_flu_to_ned_frd, yaw_from_quat_ned
+from mission.frames import enu_to_ned, quat_enu_flu_to_ned_frd, yaw_from_quat_ned
 from sitl.modes import Mode
 from sitl.spec import VehicleSpec
 from sitl.swarm import SimSwarm

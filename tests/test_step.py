@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.bench import bench_state
+from gcs.analysis.bench import bench_state
 from mission.capture import LOST, PURSUIT
 from mission.params import MissionParams
 from mission.step import F_K, Mission

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import time
 
-from gcs.timing import Schedule
+from gcs.flight.timing import Schedule
 
 
 def _run(period, ticks, work=lambda k: 0.0):

@@ -254,7 +254,7 @@ def test_steady_wind_is_integrated_out():
     ],
 )
 def test_params_validation(field, value):
-    with pytest.raises(ValueError, match=rf"{field} = .*must be in \["):
+    with pytest.raises(ValueError, match=rf"{field} = .*must be .*in \["):
         replace(VehicleParams(), **{field: value})
 
 

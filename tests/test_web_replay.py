@@ -8,8 +8,8 @@ import socket
 import numpy as np
 import pytest
 
-from gcs.recording import read_recording
-from web.replay import Replay
+from gcs.log.reader import read_recording
+from gcs.log.replay import Replay
 from web.view import LiveView
 
 

@@ -1,4 +1,4 @@
-"""The live view's geometry (web.scene): pure numpy."""
+"""The live view's geometry (mission.scene): pure numpy."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from web import scene
+from mission import scene
 
 
 @pytest.mark.parametrize("r_l, r_x", [(1.5, 0.5), (3.0, 0.2)])

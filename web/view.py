@@ -1,15 +1,20 @@
 """The live 3D web view and operator panel of a flight (viser).
 
-`LiveView(flight, host, port).start()` serves the page; an asyncio task of its own, in the
-flight's event loop but outside the 33 Hz tick, redraws it at `rate` Hz from
-`flight.state` and the links, each redraw inside one `server.atomic()` block so a client
-applies it as one frame. Only what changed is sent (vehicle poses, trails, the ring's
-centre and points; the panel when its text changed; the plot at 2 Hz).
+`LiveView(setup, control=flight).start()` serves the page. The view is an observer of the
+flight: `on_tick(record)` keeps the latest tick record, `on_status(mode, vehicles)` the
+vehicles' state outside the control loop (pre-flight, take-off, landing), `on_event(e)`
+the events (web.messages says what they carry). An asyncio task of its own, in the
+flight's event loop but outside the 33 Hz tick, redraws the page at `rate` Hz from them,
+each redraw inside one `server.atomic()` block so a client applies it as one frame. Only
+what changed is sent (vehicle poses, trails, the ring's centre and points; the panel when
+its text changed; the plot at 2 Hz). With a `timeline` (gcs.log.replay.Replay) the
+controls are replaced by play / pause, speed and a time slider.
 
 viser runs the GUI callbacks on its own threads: operator commands go to the flight's
-event loop with `asyncio.run_coroutine_threadsafe`, new mission parameters with
-`call_soon_threadsafe` (applied at the next tick). Bound to anything but the loopback
+event loop with `asyncio.run_coroutine_threadsafe`. Bound to anything but the loopback
 address the controls are disabled unless `allow_remote_control`.
+
+Long because the scene, the panel and the controls are one page; each part is a method.
 """
 
 from __future__ import annotations
@@ -22,17 +27,17 @@ import time
 
 import numpy as np
 import viser
-from mavsdk.plugins.telemetry import FlightMode
 
+from mission import scene
 from mission.capture import PHASE_NAMES
-from mission.params import ParamError
-from web import scene
-from web.replay import SPEEDS
+from web.messages import EDITABLE, ViewSetup
+
+__all__ = ["LiveView", "SPEEDS"]
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
-EDITABLE = ("v_e", "k1", "k2", "k3", "k4", "r_l", "r_x")
 COMMANDS = (("start", "start"), ("hold all", "hold_all"), ("resume", "resume"),
             ("land all", "land_all"), ("return all", "return_all"))
+SPEEDS = ("0.25", "0.5", "1", "2", "4", "8")
 
 
 def _hex(c) -> str:
@@ -40,32 +45,54 @@ def _hex(c) -> str:
 
 
 class LiveView:
-    def __init__(self, flight, host: str = "127.0.0.1", port: int = 8080,
-                 allow_remote_control: bool = False, rate: float = 10.0,
-                 trail_seconds: float = 5.0, plot_seconds: float = 60.0) -> None:
-        self.flight = flight
+    def __init__(self, setup: ViewSetup, control=None, timeline=None,
+                 host: str = "127.0.0.1", port: int = 8080,
+                 allow_remote_control: bool = False, token: str | None = None,
+                 rate: float = 10.0, trail_seconds: float = 5.0,
+                 plot_seconds: float = 60.0) -> None:
+        self.setup = setup
+        self.control = control
+        self.timeline = timeline
         self.host, self.port = host, port
-        self.controls_enabled = host in LOOPBACK or allow_remote_control
+        self.token = token
+        self.controls_enabled = control is not None and (host in LOOPBACK
+                                                         or allow_remote_control)
         self.rate = rate
         self.server: viser.ViserServer | None = None
         self.loop: asyncio.AbstractEventLoop | None = None
         self._task: asyncio.Task | None = None
         self.update_ms: list[float] = []  # duration of each redraw
-        self._links = list(flight.captures) + [flight.target]
+        self._record = None  # the latest TickRecord
+        self._status: tuple | None = None  # (mode, vehicles) outside the control loop
+        self._events: collections.deque = collections.deque(maxlen=8)
+        self._names = list(setup.names)
         n_trail = max(2, int(trail_seconds * rate))
-        self._trails = {v.name: collections.deque(maxlen=n_trail) for v in self._links}
+        self._trails = {n: collections.deque(maxlen=n_trail) for n in self._names}
         n_plot = max(2, int(plot_seconds * 2))
         self._plot_t = collections.deque(maxlen=n_plot)
         self._plot_d = collections.deque(maxlen=n_plot)
         self._last_plot = -math.inf
+        self._last_k = -1
         self._colours: dict[str, tuple] = {}
         self._labels: dict[str, str] = {}
         self._html: dict[str, str] = {}
         self._ring: tuple[float, float] | None = None
         self._note = ""
+        self._param_msg = ""
         self.trail_seconds, self.plot_seconds = trail_seconds, plot_seconds
-        self.replay = bool(getattr(flight, "timeline", False))  # a web.replay.Replay
         self._slider_value: float | None = None
+
+    # -- what the flight tells it ------------------------------------------------------------
+
+    def on_tick(self, record) -> None:
+        self._record = record
+        self._status = None
+
+    def on_status(self, mode: str, vehicles) -> None:
+        self._status = (mode, tuple(vehicles))
+
+    def on_event(self, event) -> None:
+        self._events.append(event)
 
     # -- life cycle ------------------------------------------------------------------------
 
@@ -102,12 +129,12 @@ class LiveView:
     def _after_tick(self, when: float) -> float:
         """`when`, moved to just after a control tick when a redraw starting then could
         still run into the next tick (so the tick is not delayed by it)."""
-        sched = getattr(self.flight, "_schedule", None)
-        if sched is None:
+        r = self._record
+        if r is None or self.timeline is not None:
             return when
-        period = self.flight.cfg.mission.dt
+        period = self.setup.dt
         budget = 2.0 * (float(np.median(self.update_ms[-50:])) if self.update_ms else 3.0) / 1e3
-        phase = (when - sched.last_tick) % period  # s since the tick before `when`
+        phase = (when - r.mono) % period  # s since the tick before `when`
         if phase + budget > period:  # would overlap the next tick: start right after it
             return when + (period - phase) + 0.001
         return when
@@ -131,8 +158,8 @@ class LiveView:
     def _build_scene(self) -> None:
         sc = self.server.scene
         sc.set_up_direction("+z")
-        lo = np.asarray(self.flight.cfg.safety.geofence_lo, float)
-        hi = np.asarray(self.flight.cfg.safety.geofence_hi, float)
+        lo = np.asarray(self.setup.geofence_lo, float)
+        hi = np.asarray(self.setup.geofence_hi, float)
         size = hi - lo
         mid = (lo + hi) / 2
         self.server.initial_camera.position = (mid[0] - 0.2 * size[0], mid[1] - 0.75 * size[1],
@@ -144,16 +171,15 @@ class LiveView:
                              thickness=2.0, thickness_units="screen")
         verts, faces = scene.quadrotor()
         self._frames, self._bodies, self._labelh = {}, {}, {}
-        for v in self._links:
-            colour = scene.TARGET_COLOUR if v is self.flight.target else scene.IDLE_COLOUR
-            self._frames[v.name] = sc.add_frame(f"/vehicles/{v.name}", show_axes=False,
-                                                visible=False)
-            self._bodies[v.name] = sc.add_mesh_simple(f"/vehicles/{v.name}/body", verts, faces,
-                                                      color=colour, flat_shading=True,
-                                                      scale=2.0)
-            self._labelh[v.name] = sc.add_label(f"/vehicles/{v.name}/label", v.name,
-                                                position=(0.0, 0.0, 0.35))
-            self._colours[v.name] = colour
+        for name in self._names:
+            colour = scene.TARGET_COLOUR if name == self.setup.target else scene.IDLE_COLOUR
+            self._frames[name] = sc.add_frame(f"/vehicles/{name}", show_axes=False,
+                                              visible=False)
+            self._bodies[name] = sc.add_mesh_simple(f"/vehicles/{name}/body", verts, faces,
+                                                    color=colour, flat_shading=True, scale=2.0)
+            self._labelh[name] = sc.add_label(f"/vehicles/{name}/label", name,
+                                              position=(0.0, 0.0, 0.35))
+            self._colours[name] = colour
         empty = np.zeros((0, 2, 3))
         self._trail_h = sc.add_line_segments("/trails", empty, (0, 0, 0), thickness=2.0,
                                              thickness_units="screen")
@@ -165,11 +191,7 @@ class LiveView:
                                             point_shape="diamond")
         self._pred_h = sc.add_point_cloud("/predicted", np.zeros((0, 3)), (255, 0, 200),
                                           point_size=0.15, point_shape="circle")
-        self._set_ring(*self._radii())
-
-    def _radii(self) -> tuple[float, float]:
-        p = self.flight.mission.params.pipeline
-        return float(p.r_l), float(p.r_x)
+        self._set_ring(self.setup.r_l, self.setup.r_x)
 
     def _set_ring(self, r_l: float, r_x: float) -> None:
         """(Re)make the torus and its centreline for new radii, under /pipeline."""
@@ -190,36 +212,33 @@ class LiveView:
             self._mission_h = gui.add_html("")
         with gui.add_folder("Vehicles"):
             self._vehicles_h = gui.add_html("")
-        if self.replay:
-            self._build_timeline()
-        else:
-            self._build_controls()
+        if self.timeline is not None:
+            self._build_timeline(gui)
+        elif self.control is not None:
+            self._build_controls(gui)
         with gui.add_folder("Distance to target"):
-            n = len(self.flight.captures)
+            n = len(self.setup.captures)
+            palette = ("#1e8cff", "#ff8c00", "#9b30ff", "#00a0a0", "#c04040", "#808000")
             series = [{"label": "t (s)"}]
-            for v in self.flight.captures:
-                series.append({"label": v.name, "stroke": "#1e8cff", "width": 1.5})
+            series += [{"label": c, "stroke": palette[i % len(palette)], "width": 1.5}
+                       for i, c in enumerate(self.setup.captures)]
             series += [{"label": "r_l - r_x", "stroke": "#14b43c", "width": 1},
                        {"label": "r_l + r_x", "stroke": "#14b43c", "width": 1}]
-            palette = ("#1e8cff", "#ff8c00", "#9b30ff", "#00a0a0", "#c04040", "#808000")
-            for i in range(n):
-                series[1 + i]["stroke"] = palette[i % len(palette)]
             z = np.zeros(2)
             self._plot_h = gui.add_uplot(
                 tuple([np.array([0.0, 1.0])] + [z] * (n + 2)), tuple(series),
                 bands=({"series": (n + 2, n + 1), "fill": "rgba(20,180,60,0.15)"},),
                 scales={"x": {"time": False}}, aspect=1.4)
 
-    def _build_timeline(self) -> None:
+    def _build_timeline(self, gui) -> None:
         """Replay: play / pause, speed and a time slider where the live view has controls."""
-        gui = self.server.gui
-        r = self.flight
+        r = self.timeline
         with gui.add_folder("Timeline"):
             self._play_h = gui.add_button("pause" if r.playing else "play")
             self._play_h.on_click(lambda _e: self._toggle_play())
             self._speed_h = gui.add_dropdown("speed", SPEEDS, initial_value=_speed_str(r.speed))
             self._speed_h.on_update(lambda _e: setattr(r, "speed", float(self._speed_h.value)))
-            step = max(r.rec.dt, round(r.duration / 2000, 2))
+            step = max(r.dt, round(r.duration / 2000, 2))
             self._slider_h = gui.add_slider("t (s)", min=round(r.t0, 2), max=round(r.t1, 2),
                                             step=step, initial_value=round(r.t0, 2))
             self._slider_h.on_update(lambda _e: self._scrub())
@@ -227,7 +246,7 @@ class LiveView:
         self._status_h = gui.add_html("")
 
     def _toggle_play(self) -> None:
-        r = self.flight
+        r = self.timeline
         if not r.playing and r.cursor >= r.t1:
             r.seek(r.t0)
         r.playing = not r.playing
@@ -237,10 +256,10 @@ class LiveView:
         value = float(self._slider_h.value)
         if self._slider_value is not None and abs(value - self._slider_value) < 1e-9:
             return  # our own update of the slider, not the user's
-        self.loop.call_soon_threadsafe(self.flight.seek, value)  # where the redraw runs
+        self.loop.call_soon_threadsafe(self.timeline.seek, value)  # where the redraw runs
 
     def _update_timeline(self) -> None:
-        r = self.flight
+        r = self.timeline
         value = round(r.cursor, 2)
         if self._slider_value is None or abs(value - self._slider_value) >= 0.005:
             self._slider_value = value
@@ -253,8 +272,7 @@ class LiveView:
                        f"&middot; x{r.speed:g} &middot; "
                        f'{"playing" if r.playing else "paused"}</p>')
 
-    def _build_controls(self) -> None:
-        gui = self.server.gui
+    def _build_controls(self, gui) -> None:
         with gui.add_folder("Controls"):
             if self.controls_enabled:
                 gui.add_markdown("*start*: take-off once the pre-flight checks pass (`swarmcap "
@@ -272,12 +290,11 @@ class LiveView:
             self._buttons.append(kill)
             self._status_h = gui.add_html("")
         with gui.add_folder("Parameters"):
-            p = self.flight.mission.params.pipeline
             self._inputs = {}
             for name in EDITABLE:
-                h = gui.add_number(name, float(getattr(p, name)), step=0.05,
+                h = gui.add_number(name, float(self.setup.pipeline.get(name, 0.0)), step=0.05,
                                    disabled=not self.controls_enabled)
-                h.on_update(lambda _e, k=name: self._param(k))
+                h.on_update(lambda _e, k=name, h=h: self._param(k, h))
                 self._inputs[name] = h
             self._param_h = gui.add_html("")
 
@@ -289,7 +306,7 @@ class LiveView:
     def _command(self, method: str, label: str) -> None:
         if not self.controls_enabled:
             return
-        fut = asyncio.run_coroutine_threadsafe(getattr(self.flight, method)(), self.loop)
+        fut = asyncio.run_coroutine_threadsafe(getattr(self.control, method)(), self.loop)
         self._note = f"sent: {label}"
         fut.add_done_callback(lambda f: setattr(
             self, "_note", f"{label}: {f.exception()}" if f.exception() else f"done: {label}"))
@@ -304,47 +321,58 @@ class LiveView:
 
         def confirm(_e) -> None:
             modal.close()
-            fut = asyncio.run_coroutine_threadsafe(self.flight.kill_all(confirm=True), self.loop)
+            asyncio.run_coroutine_threadsafe(self.control.kill_all(confirm=True), self.loop)
             self._note = "sent: KILL ALL"
-            del fut
 
         yes.on_click(confirm)
         no.on_click(lambda _e: modal.close())
 
-    def _param(self, name: str) -> None:
+    def _param(self, name: str, handle) -> None:
         if not self.controls_enabled:
             return
-        value = float(self._inputs[name].value)
+        value = float(handle.value)
+        fut = asyncio.run_coroutine_threadsafe(self.control.set_pipeline(name, value),
+                                               self.loop)
         try:
-            params = self.flight.mission.params.replace(pipeline={name: value})
-        except ParamError as e:
-            self._param_msg = f'<p style="color:#c00" class="param-error">refused: ' \
-                              f"{html.escape(str(e))}</p>"
+            error = fut.result(timeout=2.0)
+        except Exception as e:  # noqa: BLE001 (a timeout: the loop is busy or gone)
+            error = f"not applied ({type(e).__name__})"
+        if error:
+            self._param_msg = (f'<p style="color:#c00" class="param-error">refused: '
+                               f"{html.escape(str(error))}</p>")
         else:
-            self.loop.call_soon_threadsafe(self.flight.mission.set_params, params)
             self._param_msg = f'<p class="param-ok">{name} = {value:g}: applied</p>'
         self._set_html("param", self._param_h, self._param_msg)
 
     # -- one redraw ------------------------------------------------------------------------
 
-    def update(self, state=None) -> None:
-        """Redraw from `state` (default: the flight's) and the links, as one frame."""
+    def update(self) -> None:
+        """Redraw from the latest record (or status), as one frame."""
         t0 = time.perf_counter()
-        s = self.flight.state if state is None else state
         with self.server.atomic():
-            self._update_scene(s)
-            self._update_panel(s)
+            self._update_scene()
+            self._update_panel()
         self.update_ms.append(1e3 * (time.perf_counter() - t0))
         if len(self.update_ms) > 100_000:
             del self.update_ms[:50_000]
 
-    def _phase_of(self, s, i: int) -> int | None:
-        return None if s.out is None else int(s.out.phase[i])
+    def _vehicles(self):
+        """(mode, vehicle samples) to draw: the latest record's, or the status's."""
+        if self._status is not None:
+            return self._status
+        r = self._record
+        return (None, ()) if r is None else (r.mode, r.vehicles)
 
-    def _update_scene(self, s) -> None:
+    def _update_scene(self) -> None:
+        r = self._record
+        _, vehicles = self._vehicles()
+        fresh = r is not None and r.k != self._last_k
         segs, cols = [], []
-        for i, v in enumerate(self._links):
+        for i, v in enumerate(vehicles):
+            is_target = v.name == self.setup.target
             p = v.position
+            if r is not None and self._status is None:  # the mission's view of it
+                p = r.target_position if is_target else r.positions[i]
             ok = bool(np.isfinite(p).all())
             frame = self._frames[v.name]
             if ok != frame.visible:
@@ -353,8 +381,7 @@ class LiveView:
                 continue
             frame.position = p
             self._bodies[v.name].wxyz = scene.attitude_enu(v.attitude)
-            is_target = v is self.flight.target
-            ph = None if is_target else self._phase_of(s, i)
+            ph = None if (is_target or r is None) else int(r.out.phase[i])
             colour = (scene.TARGET_COLOUR if is_target else
                       scene.IDLE_COLOUR if ph is None else scene.PHASE_COLOURS[ph])
             if colour != self._colours[v.name]:
@@ -364,11 +391,11 @@ class LiveView:
             if self._labels.get(v.name) != text:
                 self._labels[v.name] = text
                 self._labelh[v.name].text = text
-            if self.replay:
-                pts = self.flight.trail(i, self.trail_seconds)
+            if self.timeline is not None:
+                pts = self.timeline.trail(i, self.trail_seconds)
             else:
                 trail = self._trails[v.name]
-                trail.append(p.copy())
+                trail.append(np.array(p, float))
                 pts = np.array(trail)
             sg, cl = scene.trail_segments(pts, colour)
             segs.append(sg)
@@ -376,93 +403,86 @@ class LiveView:
         if segs:
             self._trail_h.points = np.concatenate(segs).astype(np.float32)
             self._trail_h.colors = np.concatenate(cols)
-        out = s.out
-        if out is None:
+        if r is None or not fresh:
             return
-        radii = self._radii()
-        if radii != self._ring:
-            self._set_ring(*radii)
+        self._last_k = r.k
+        out = r.out
+        if (r.r_l, r.r_x) != self._ring:
+            self._set_ring(r.r_l, r.r_x)
         if not self._pipe.visible:
             self._pipe.visible = True
         self._pipe.position = out.centre
-        active = s.active if s.active is not None else np.ones(len(out.phase), bool)
-        k = int(active.sum())
-        pts = scene.capture_points(out.centre, radii[0], k, out.ring_angle)
+        k = int(r.active.sum())
+        pts = scene.capture_points(out.centre, r.r_l, k, out.ring_angle)
         self._points_h.points = pts.astype(np.float32)
-        pred = out.predicted[active & np.isfinite(out.predicted).all(1)]
+        pred = out.predicted[r.active & np.isfinite(out.predicted).all(1)]
         self._pred_h.points = pred.astype(np.float32)
-        lines = []
-        for i, a in enumerate(out.assigned):
-            if active[i] and 0 <= a < k:
-                lines.append((s.positions[i], pts[a]))
+        lines = [(r.positions[i], pts[a]) for i, a in enumerate(out.assigned)
+                 if r.active[i] and 0 <= a < k]
         self._assign_h.points = (np.array(lines, np.float32) if lines
                                  else np.zeros((0, 2, 3), np.float32))
 
-    def _update_panel(self, s) -> None:
-        f = self.flight
+    def _update_panel(self) -> None:
+        r = self._record
+        mode, vehicles = self._vehicles()
+        tgt = next((v.position for v in vehicles if v.name == self.setup.target), None)
         rows = []
-        tgt = f.target.position
-        for i, v in enumerate(self._links):
-            ph = None if v is f.target else self._phase_of(s, i)
-            d = "" if v is f.target else f"{np.linalg.norm(v.position - tgt):.1f}"
-            try:
-                mode = FlightMode(v.flight_mode).name
-            except ValueError:
-                mode = str(v.flight_mode)
-            age = v.age()
-            phase = "target" if v is f.target else PHASE_NAMES[ph] if ph is not None else "-"
-            rows.append(
-                f'<tr data-vehicle="{v.name}"><td>{v.name}</td>'
-                f'<td>{"yes" if v.connected() else "NO"}</td>'
-                f'<td class="mode">{mode}</td><td>{"armed" if v.armed else "disarmed"}</td>'
-                f'<td>{v.battery:.0%}</td><td>{age:.2f}</td><td>{d}</td>'
-                f"<td>{phase}</td></tr>"
-                if math.isfinite(age) else
-                f'<tr data-vehicle="{v.name}"><td>{v.name}</td><td>NO</td>'
-                f'<td class="mode">{mode}</td>' + "<td>-</td>" * 5 + "</tr>")
+        for i, v in enumerate(vehicles):
+            is_target = v.name == self.setup.target
+            ph = None if (is_target or r is None) else int(r.out.phase[i])
+            d = "" if is_target or tgt is None else f"{np.linalg.norm(v.position - tgt):.1f}"
+            phase = "target" if is_target else PHASE_NAMES[ph] if ph is not None else "-"
+            if math.isfinite(v.age):
+                rows.append(
+                    f'<tr data-vehicle="{v.name}"><td>{v.name}</td>'
+                    f'<td>{"yes" if v.connected else "NO"}</td>'
+                    f'<td class="mode">{v.mode}</td>'
+                    f'<td>{"armed" if v.armed else "disarmed"}</td>'
+                    f"<td>{v.battery:.0%}</td><td>{v.age:.2f}</td><td>{d}</td>"
+                    f"<td>{phase}</td></tr>")
+            else:
+                rows.append(f'<tr data-vehicle="{v.name}"><td>{v.name}</td><td>NO</td>'
+                            f'<td class="mode">{v.mode}</td>' + "<td>-</td>" * 5 + "</tr>")
         table = ('<table style="font-size:0.8em;width:100%" class="vehicles"><tr><th>name</th>'
                  "<th>link</th><th>mode</th><th>arm</th><th>batt</th><th>age s</th>"
                  "<th>d tgt m</th><th>phase</th></tr>" + "".join(rows) + "</table>")
         self._set_html("vehicles", self._vehicles_h, table)
-        if s.out is None:
+        if r is None:
             phases = "waiting for the first tick (pre-flight, take-off)"
+            t, cap = 0.0, "not captured"
         else:
             phases = " ".join(
-                f'<span style="color:{_hex(scene.PHASE_COLOURS[int(p)])}">{c.name}: '
-                f"{PHASE_NAMES[int(p)]}</span>" for c, p in zip(f.captures, s.out.phase,
+                f'<span style="color:{_hex(scene.PHASE_COLOURS[int(p)])}">{c}: '
+                f"{PHASE_NAMES[int(p)]}</span>" for c, p in zip(r.captures, r.out.phase,
                                                                 strict=True))
-        cap = (f"<b>captured</b> at {s.capture_time:.1f} s" if s.captured else "not captured")
-        mission = (f'<div class="mission"><p>mode <b class="flight-mode">{f.mode}</b> &middot; '
-                   f"t = {s.t:.1f} s &middot; {cap}</p><p>{phases}</p></div>")
+            t = r.t
+            cap = (f"<b>captured</b> at {r.out.capture_time:.1f} s" if r.out.captured
+                   else "not captured")
+        mission = (f'<div class="mission"><p>mode <b class="flight-mode">{mode or "-"}</b> '
+                   f"&middot; t = {t:.1f} s &middot; {cap}</p><p>{phases}</p></div>")
         self._set_html("mission", self._mission_h, mission)
-        last = "<br>".join(html.escape(f"{e.t:.1f} {e.kind}: {e.text}")
-                           for e in s.events[-4:])
-        self._set_html("status", self._status_h,
-                       f'<p class="note">{html.escape(self._note)}</p>'
-                       f'<p style="font-size:0.75em">{last}</p>')
-        if self.replay:
+        events = (self.timeline.events_until() if self.timeline is not None
+                  else list(self._events))
+        last = "<br>".join(html.escape(f"{e.t:.1f} {e.kind}: {e.text}") for e in events[-4:])
+        if hasattr(self, "_status_h"):
+            self._set_html("status", self._status_h,
+                           f'<p class="note">{html.escape(self._note)}</p>'
+                           f'<p style="font-size:0.75em">{last}</p>')
+        if self.timeline is not None:
             self._update_timeline()
         now = time.monotonic()
-        if s.out is not None and now - self._last_plot >= 0.5:
+        if r is not None and now - self._last_plot >= 0.5:
             self._last_plot = now
-            r_l, r_x = self._radii()
-            if self.replay:
-                t, d = self.flight.plot_window(self.plot_seconds)
+            if self.timeline is not None:
+                t_arr, d = self.timeline.plot_window(self.plot_seconds)
             else:
-                self._plot_t.append(s.t)
-                self._plot_d.append(np.linalg.norm(s.positions - s.target, axis=1))
-                t = np.array(self._plot_t)
-                d = np.array(self._plot_d)
-            self._plot_h.data = tuple([t] + [d[:, i] for i in range(d.shape[1])]
-                                      + [np.full(len(t), r_l - r_x), np.full(len(t), r_l + r_x)])
+                self._plot_t.append(r.t)
+                self._plot_d.append(np.linalg.norm(r.positions - r.target_position, axis=1))
+                t_arr, d = np.array(self._plot_t), np.array(self._plot_d)
+            self._plot_h.data = tuple([t_arr] + [d[:, i] for i in range(d.shape[1])]
+                                      + [np.full(len(t_arr), r.r_l - r.r_x),
+                                         np.full(len(t_arr), r.r_l + r.r_x)])
 
 
 def _speed_str(speed: float) -> str:
     return min(SPEEDS, key=lambda x: abs(float(x) - speed))
-
-
-def start_view(flight, host: str = "127.0.0.1", port: int = 8080,
-               allow_remote_control: bool = False) -> LiveView:
-    view = LiveView(flight, host, port, allow_remote_control)
-    view.start()
-    return view

@@ -9,11 +9,8 @@ with the default (closed-form) game solver and once with the paper's iterative s
 
 from __future__ import annotations
 
-import argparse
 import gc
-import json
 import math
-import sys
 import time
 
 import numpy as np
@@ -85,33 +82,3 @@ def bench_row(n: int, solver: str, ticks: int) -> dict:
 
 GOALS = {("riccati", 4): 0.05, ("riccati", 100): 0.5, ("riccati", 256): 2.0,
          ("iterative", 100): 30.0}
-
-
-def main(args: argparse.Namespace) -> int:
-    if args.ticks < 5:
-        print("swarmcap bench: --ticks must be >= 5", file=sys.stderr)
-        return 2
-    if any(n < 1 or n > 1024 for n in args.n):
-        print("swarmcap bench: --n values must be in 1..1024", file=sys.stderr)
-        return 2
-    result = {}
-    for solver, key in (("riccati", "ticks"), ("iterative", "iterative_ticks")):
-        rows = []
-        for n in args.n:
-            rows.append(bench_row(n, solver, args.ticks))
-            if not args.json:
-                r = rows[-1]
-                goal = GOALS.get((solver, n))
-                mark = "" if goal is None else (
-                    f"  goal < {goal:g} ms: {'met' if r['median_ms'] < goal else 'MISSED'}")
-                if len(rows) == 1:
-                    print(f"\n{solver} game solver: one full mission step (ms)")
-                    print(f"{'N':>5} {'median':>9} {'p99':>9} {'numpy med':>10} "
-                          f"{'numpy p99':>10} {'ratio':>7}")
-                print(f"{n:>5} {r['median_ms']:>9.4f} {r['p99_ms']:>9.4f} "
-                      f"{r['numpy_median_ms']:>10.3f} {r['numpy_p99_ms']:>10.3f} "
-                      f"{r['ratio']:>6.0f}x{mark}", flush=True)
-        result[key] = rows
-    if args.json:
-        print(json.dumps(result, indent=2))
-    return 0

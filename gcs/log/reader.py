@@ -1,4 +1,4 @@
-"""Reading a flight recording (`gcs.record`) back into arrays, for replay and reports.
+"""Reading a flight recording (`gcs.log.writer`) back into arrays, for replay and reports.
 
 `read_recording(path)` streams the file record by record, so a file cut short (a process
 killed mid-flight, a copy interrupted) reads up to its last complete chunk: the result says
@@ -17,7 +17,7 @@ import numpy as np
 from mcap.records import Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 
-from gcs.record import EVENTS, LOOP, MISSION, MOCAP, state_topic
+from gcs.log.topics import EVENTS, LOOP, MISSION, MOCAP, state_topic
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -77,6 +77,34 @@ class Recording:
     @property
     def names(self) -> list[str]:
         return self.captures + [self.target]
+
+    @property
+    def geofence(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) of the flight's geofence: the mission's arena (recordings before
+        schema 2: the [safety] table's geofence)."""
+        arena = (self.config.get("mission") or {}).get("arena") or {}
+        old = self.config.get("safety") or {}
+        lo = arena.get("lo", old.get("geofence_lo"))
+        hi = arena.get("hi", old.get("geofence_hi"))
+        if lo is None or hi is None:
+            from mission.params import ArenaParams
+
+            lo, hi = ArenaParams().lo, ArenaParams().hi
+        return np.asarray(lo, float), np.asarray(hi, float)
+
+    @property
+    def min_separation(self) -> float:
+        """The flight's minimum separation, m: 2 r_s of its mission (or as recorded by
+        schema 1)."""
+        old = (self.config.get("safety") or {}).get("min_separation")
+        if old is not None:
+            return float(old)
+        r_s = ((self.config.get("mission") or {}).get("pipeline") or {}).get("r_s")
+        if r_s is None:
+            from mission.params import PipelineParams
+
+            r_s = PipelineParams().r_s
+        return 2 * float(r_s)
 
     @property
     def n(self) -> int:

@@ -1,4 +1,4 @@
-"""`swarmcap eval`: methods, baselines and ablations over many simulated episodes.
+"""Evaluation of methods, baselines and ablations over many simulated episodes.
 
 Episodes run in chunks on a dask.distributed cluster: a local one over this machine's
 cores by default, or an existing one (`--scheduler tcp://HOST:PORT`). Episode e of a run
@@ -9,8 +9,7 @@ same encounters.
 
 from __future__ import annotations
 
-import argparse
-import json
+import dataclasses
 import math
 import os
 import sys
@@ -19,8 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from mission.methods import MAIN, VARIANTS, variant_params
-from mission.params import TARGET_STRATEGIES, ParamError, load_params, read_toml
+from mission.methods import variant_params
 from mission.sim import SimOptions, run_episode
 
 CHUNK = 25  # episodes per task: large enough to amortise scheduling, small for the bar
@@ -210,97 +208,38 @@ def table(stats: dict[str, dict[str, Any]], title: str) -> str:
     return "\n".join([title, line(head), line(["-" * x for x in w])] + [line(r) for r in cells])
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--episodes", type=int, default=1000, help="episodes per method and N")
-    p.add_argument("--pursuers", type=int, nargs="+", default=[4],
-                   help="capture-UAV counts (several give the scaling table)")
-    p.add_argument("--method", nargs="+", default=["swarmcap"],
-                   help=f"methods, or 'all' (known: {', '.join(VARIANTS)})")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--json", action="store_true", help="print JSON instead of tables")
-    p.add_argument("--plots", metavar="DIR", help="write PNG figures into DIR")
-    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
-                   help="an existing dask cluster (default: a local one)")
-    p.add_argument("--workers", type=int, default=None,
-                   help="local workers (default: one per core; 1 runs in this process)")
-    p.add_argument("--config", metavar="TOML", help="mission parameter overrides")
-    p.add_argument("--gap-tolerance", type=float, default=None,
-                   help="success rule's gap tolerance (default 0.2; 0.1 is the strict rule)")
-    p.add_argument("--target", choices=TARGET_STRATEGIES, default=None,
-                   help="target strategy (default: game)")
-    p.add_argument("--timeout", type=float, default=None, help="episode timeout, s")
-    p.add_argument("--noise", type=float, default=0.0, help="position noise std, m")
-    p.add_argument("--gust", type=float, default=0.0, help="wind gust std, m/s")
-    p.add_argument("--sweep-episodes", type=int, default=100,
-                   help="episodes per point of the success-vs-N plot")
-
-
-def _plan(args: argparse.Namespace) -> Plan:
-    methods = list(VARIANTS) if args.method == ["all"] else [
-        m for arg in args.method for m in arg.split(",") if m]
-    for m in methods:
-        if m not in VARIANTS:
-            raise EvalError(f"unknown method {m!r} (known: all, {', '.join(VARIANTS)})")
-    if args.episodes <= 0:
-        raise EvalError(f"--episodes {args.episodes}: must be > 0")
-    for n in args.pursuers:
-        if not 1 <= n <= 256:
-            raise EvalError(f"--pursuers {n}: must be in 1..256")
-    if args.workers is not None and args.workers < 1:
-        raise EvalError(f"--workers {args.workers}: must be >= 1")
-    overrides: dict[str, Any] = {}
-    if args.config:
-        load_params(args.config)  # refuses a bad file, naming the field
-        overrides = read_toml(args.config)  # only what it sets overrides the variants
-        overrides.pop("method", None)
-    if args.gap_tolerance is not None:
-        overrides.setdefault("capture", {})["gap_tolerance"] = args.gap_tolerance
-    if args.target is not None:
-        overrides.setdefault("target", {})["strategy"] = args.target
-    for m in methods:
-        variant_params(m, overrides)  # validates, naming the field
-    opts = SimOptions(timeout=args.timeout, noise_std=args.noise, gust_std=args.gust)
-    return Plan(methods, list(args.pursuers), args.episodes, args.seed, overrides, opts)
-
-
-def main(args: argparse.Namespace) -> int:
-    try:
-        plan = _plan(args)
-        results = run(plan, args.scheduler, args.workers, progress=not args.json)
-    except (EvalError, ParamError, ValueError) as e:
-        print(f"swarmcap eval: {e}", file=sys.stderr)
-        return 2
-    stats = {key: summarise(rows) for key, rows in results.items()}
-    tol = variant_params(plan.methods[0], plan.overrides).capture
-    rule = (f"success: every UAV within r_l +- r_x, every gap within +-{tol.gap_tolerance:.0%} "
-            f"of even, held {tol.dwell:g} s; timeout {tol.timeout:g} s")
-    if args.json:
-        first = plan.pursuers[0]
-        out = {
-            "seed": plan.seed, "episodes": plan.episodes, "rule": rule,
-            "pursuers": plan.pursuers,
-            "methods": {m: _public(stats[(m, first)]) for m in plan.methods},
-            "results": [{"method": m, "n": n, **_public(stats[(m, n)])}
-                        for n in plan.pursuers for m in plan.methods],
-        }
-        print(json.dumps(out, indent=2, allow_nan=True))
-    else:
-        for n in plan.pursuers:
-            print(table({m: stats[(m, n)] for m in plan.methods},
-                        f"\nN = {n} capture UAVs, {plan.episodes} episodes, seed {plan.seed}; "
-                        f"{rule}"))
-    if args.plots:
-        from gcs.plots import write_eval_plots
-
-        paths = write_eval_plots(args.plots, plan, stats, sweep_episodes=args.sweep_episodes,
-                                 scheduler=args.scheduler, workers=args.workers)
-        if not args.json:
-            print("\nplots: " + ", ".join(str(p) for p in paths))
-    return 0
-
-
-def _public(s: dict[str, Any]) -> dict[str, Any]:
+def public(s: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in s.items() if k != "capture_times_s"}
 
 
-__all__ = ["MAIN", "Plan", "run", "summarise", "table", "add_arguments", "main"]
+__all__ = ["EvalError", "Plan", "episode_seed", "figures", "public", "run", "summarise",
+           "table"]
+
+
+SWEEP_N = (4, 8, 16, 32)
+
+
+def figures(out_dir, plan: Plan, stats: dict, sweep_episodes: int = 100,
+            scheduler: str | None = None, workers: int | None = None) -> list:
+    """The evaluation's figures (gcs.analysis.plots) into out_dir: runs the N sweep they
+    need and records episode 0 of the first method."""
+    from gcs.analysis.plots import write_eval_plots
+
+    n0 = plan.pursuers[0]
+    have = {n for (_, n) in stats}
+    todo = [n for n in SWEEP_N if n not in have]
+    sweep = dict(stats)
+    if todo:
+        extra = Plan(plan.methods, todo, min(plan.episodes, sweep_episodes), plan.seed,
+                     plan.overrides, plan.options)
+        sweep.update({k: summarise(v) for k, v in run(extra, scheduler, workers).items()})
+    rates = {m: sorted((n, s["success_rate"]) for (mm, n), s in sweep.items()
+                       if mm == m and n in SWEEP_N) for m in plan.methods}
+    m = plan.methods[0]
+    params = variant_params(m, plan.overrides).sized_for(n0)
+    opts = dataclasses.replace(plan.options, record_every=1)
+    seed = episode_seed(plan.seed, 0)
+    ep = run_episode(params, n0, seed, opts)
+    what = f"{m}, N = {n0}, episode 0 (seed {seed})"
+    return write_eval_plots(out_dir, stats, n0, rates, ep, params.pipeline.r_l,
+                            params.pipeline.r_x, what)

@@ -1,25 +1,24 @@
 """Motion capture: each vehicle's pose to its PX4, the mocap's health, the target's track.
 
 A background thread waits for mocap frames (`waitForNextFrame` blocks, releasing the GIL),
-converts every mapped rigid body to the world ENU frame (sitl.frames: the mocap's axes,
+converts every mapped rigid body to the world ENU frame (mission.frames: the mocap's axes,
 "zup" or OptiTrack's "yup"), rejects jumps faster than `max_speed`, and forwards each
 vehicle's pose, in its local NED with a body-FRD attitude, through MAVSDK's synchronous
 mocap plugin (VISION_POSITION_ESTIMATE or ODOMETRY, with covariance and the capture time),
 at up to `rate` Hz per vehicle. The control loop never waits on it: it reads the latest
-state under a short lock and calls `tick` once per control tick for the health checks
-(stale after `stale` s unseen, lost after `lost` s: that vehicle is held or landed and
-leaves the mission). The target's rigid body feeds a constant-velocity Kalman filter
-(mission.tracking) whose estimate, predicted to the tick, is the mission's target.
+state under a short lock; the health checks (stale after `stale` s unseen, lost after
+`lost` s) are gcs.flight.mocap_health's, the sources and sinks gcs.flight.mocap_io's.
+The target's rigid body feeds a constant-velocity Kalman filter (mission.tracking) whose
+estimate, predicted to the tick, is the mission's target.
 
 Timestamps: a frame's capture time is its arrival (time.monotonic) less the configured
 mocap latency, passed as time_usec in microseconds of that clock. Whether it reaches PX4
 in the autopilot's time depends on a converged TIMESYNC (MAVSDK 4 as measured with our
 simulated vehicles does none, and PX4 then stamps a vision sample with its arrival), so
-EKF2_EV_DELAY must carry the mocap + link latency: gcs/ekf.py checks it at pre-flight.
+EKF2_EV_DELAY must carry the mocap + link latency: gcs.flight.ekf checks it at pre-flight.
 
-Sources are libmotioncapture's (vicon, optitrack, qualisys, vrpn, mock) or, for
-`swarmcap sim --mocap`, the simulator's `sitl.mocap_sim.SimMocap`, which has the same
-interface (waitForNextFrame(), rigidBodies).
+Long because the fusion thread and the state it shares with the loop (under one lock)
+must be read together to see that they are consistent.
 """
 
 from __future__ import annotations
@@ -35,91 +34,15 @@ from typing import Any
 
 import numpy as np
 
-from gcs.config import GcsConfig, MocapConfig, VehicleConfig
+from gcs.config import GcsConfig, MocapConfig
+from gcs.flight.mocap_io import MocapError
+from mission.frames import enu_to_ned, mocap_to_enu, quat_enu_flu_to_ned_frd, quat_mocap_to_enu
 from mission.tracking import TargetFilter
-from sitl.frames import (
-    enu_to_ned,
-    euler_from_quat_ned,
-    mocap_to_enu,
-    quat_enu_flu_to_ned_frd,
-    quat_mocap_to_enu,
-)
 
 MIN_FORWARD_HZ = 50.0  # PX4's vision fusion wants >= 50 Hz per vehicle (the issue's bound)
 JUMP_SLACK = 0.05  # m: allowed beyond max_speed * dt (noise, frame-time jitter)
 OUTLIER_EVENT_EVERY = 1.0  # s: at most one outlier event per body this often
 SEND_FAIL_EVENT = 1.0  # s of failing sends in a row before an event
-STATES = ("unseen", "ok", "stale", "lost")
-_COV_DIAG = (0, 6, 11, 15, 18, 20)  # diagonal of a 6x6 upper triangle, row-major (21)
-
-
-class MocapError(RuntimeError):
-    """The mocap source could not be opened or used; the message says which."""
-
-
-def open_source(cfg: MocapConfig, sim=None):
-    """The frame source of `cfg`: a libmotioncapture connection, or `sim` (a SimMocap)
-    for system "sim"."""
-    if cfg.system == "sim":
-        if sim is None:
-            raise MocapError("mocap.system = 'sim': the simulated mocap exists only in "
-                             "`swarmcap sim --mocap`")
-        return sim
-    import motioncapture
-
-    opts = {"rigid_bodies": cfg.mock_bodies} if cfg.system == "mock" else {"hostname": cfg.host}
-    try:
-        return motioncapture.connect(cfg.system, opts)
-    except RuntimeError as e:
-        where = "" if cfg.system == "mock" else f" at {cfg.host}"
-        raise MocapError(f"mocap: cannot connect to {cfg.system}{where}: {e}") from None
-
-
-def pose_covariance(pos_std: float, angle_std: float) -> list[float]:
-    """The 21-entry upper triangle (x, y, z, roll, pitch, yaw) with a diagonal covariance."""
-    cov = [0.0] * 21
-    for k, i in enumerate(_COV_DIAG):
-        cov[i] = (pos_std if k < 3 else angle_std) ** 2
-    return cov
-
-
-class MavsdkSink:
-    """One vehicle's mocap feed: MAVSDK's synchronous mocap plugin (callable from the mocap
-    thread; a send is a non-blocking MAVLink message)."""
-
-    def __init__(self, system, cfg: MocapConfig) -> None:
-        from mavsdk.plugins.mocap import Mocap
-
-        self._plugin = Mocap(system._system)
-        self._odometry = cfg.message == "odometry"
-        self._cov = pose_covariance(cfg.noise, cfg.angle_noise)
-
-    def send(self, time_usec: int, pos_ned: np.ndarray, q_ned_frd: np.ndarray,
-             reset_counter: int) -> None:
-        from mavsdk.plugins import mocap as m
-
-        pos = m.PositionBody(float(pos_ned[0]), float(pos_ned[1]), float(pos_ned[2]))
-        cov = m.Covariance(self._cov)
-        if self._odometry:
-            # LOCAL_FRD (PX4 refuses MOCAP_NED) and estimator VISION: PX4 routes MOCAP
-            # odometry to vehicle_mocap_odometry, which EKF2 does not fuse.
-            nan = math.nan
-            msg = m.Odometry(time_usec, m.Odometry.MavFrame.LOCAL_FRD, pos,
-                             m.Quaternion(*(float(c) for c in q_ned_frd)),
-                             m.SpeedBody(nan, nan, nan), m.AngularVelocityBody(nan, nan, nan),
-                             cov, m.Covariance([nan]), reset_counter,
-                             m.Odometry.MavEstimatorType.VISION, 100)
-            self._plugin.set_odometry(msg)
-        else:
-            roll, pitch, yaw = euler_from_quat_ned(q_ned_frd)
-            self._plugin.set_vision_position_estimate(m.VisionPositionEstimate(
-                time_usec, pos, m.AngleBody(roll, pitch, yaw), cov, reset_counter))
-
-    def close(self) -> None:
-        try:
-            self._plugin.destroy()
-        except Exception:  # noqa: BLE001 (best effort at shutdown)
-            pass
 
 
 @dataclass
@@ -171,7 +94,6 @@ class MocapFusion:
         self.on_frame: Callable[[float, dict, dict, list], None] | None = None
         self.param_problems: list[tuple[str, str]] = []
         self.set_params = False
-        self.notify: Callable[[str, str], None] = lambda kind, text: None  # flight.event
         self._lock = threading.Lock()
         self._events: collections.deque[tuple[str, str]] = collections.deque(maxlen=1000)
         self._frame_times: collections.deque[float] = collections.deque(maxlen=400)
@@ -182,7 +104,6 @@ class MocapFusion:
         self.errors = 0
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._tasks: set[asyncio.Task] = set()
 
     @classmethod
     def from_config(cls, cfg: GcsConfig, source, **kw) -> MocapFusion:
@@ -194,6 +115,19 @@ class MocapFusion:
         return cls(cfg.mocap, source, bodies, cfg.target.rigid_body, **kw)
 
     # -- wiring ---------------------------------------------------------------------------
+
+    def attach_links(self, cfg: GcsConfig, links: dict) -> MocapFusion:
+        """Forward each vehicle we fly (of `links`) its pose, through its own MAVSDK
+        mocap plugin (gcs.flight.mocap_io.MavsdkSink)."""
+        from gcs.flight.mocap_io import MavsdkSink
+
+        for v in cfg.vehicles:
+            link = links.get(v.name)
+            if link is None or (v.role == "target" and v.target_mode != "fly"):
+                continue
+            self.attach(v.name, MavsdkSink(link.system, self.cfg),
+                        lambda link=link: link.origin)
+        return self
 
     def attach(self, vehicle: str, sink, origin: Callable[[], np.ndarray]) -> None:
         """Forward `vehicle`'s body through `sink` (send(time_usec, pos_ned, q_ned_frd,
@@ -405,38 +339,6 @@ class MocapFusion:
                 tr.state = st
         return out
 
-    def tick(self, flight, now: float) -> None:
-        """Once per control tick (the event loop): log the thread's events and the state
-        changes as "fault" events; a flown vehicle whose body is lost is held or landed
-        (`lost_action`) and leaves the mission (flight.faulted)."""
-        for kind, text in self.events():
-            flight.event(kind, text)
-        flown = {v.name for v in flight._flown()}
-        for body, old, new in self.transitions(now):
-            tr = self.tracks[body]
-            who = tr.vehicle or body
-            if new == "stale":
-                flight.event("fault", f"mocap: {who} stale (body {body} unseen "
-                             f"{self.age(body, now):.2f} s)")
-            elif new == "lost":
-                action = self.cfg.lost_action if who in flown else None
-                flight.event("fault", f"mocap: {who} lost (body {body} unseen "
-                             f"{self.age(body, now):.2f} s)"
-                             + (f": {action} {who}, out of the mission" if action else ""))
-                if action and flight.mode in ("flying", "holding"):
-                    flight.faulted.add(who)
-                    link = flight.links.get(who)
-                    if link is not None:
-                        self._spawn(_safe_action(link, action, flight))
-            elif new == "ok" and old in ("stale", "lost"):
-                flight.event("fault", f"mocap: {who} seen again"
-                             + (" (stays out of the mission)" if who in flight.faulted else ""))
-
-    def _spawn(self, coro) -> None:
-        task = asyncio.get_running_loop().create_task(coro)
-        self._tasks.add(task)
-        task.add_done_callback(self._tasks.discard)
-
     # -- pre-flight ------------------------------------------------------------------------
 
     def preflight(self, names, now: float | None = None) -> list[tuple[str, str]]:
@@ -458,12 +360,14 @@ class MocapFusion:
             problems.append(("mocap", f"frame rate {hz:.0f} Hz below {MIN_FORWARD_HZ:g} Hz"))
         return problems + self.param_problems
 
-    async def check_params(self, links, names, write: bool = False,
-                           settle: float = 1.0) -> list[tuple[str, str]]:
+    async def check_params(self, links, names, write: bool = False, settle: float = 1.0,
+                           emit: Callable[[str, str], object] | None = None
+                           ) -> list[tuple[str, str]]:
         """EKF2's vision settings on the vehicles `names` of `links`, compared with
-        gcs.ekf.mocap_rules (after up to `settle` s of frames to measure the latency);
+        gcs.flight.ekf.mocap_rules (after up to `settle` s of frames to measure the latency);
         with write, mismatches are written. Sets and returns param_problems."""
-        from gcs.ekf import check_vehicles, mocap_rules
+        from gcs.flight.ekf import mocap_rules
+        from gcs.flight.px4params import check_vehicles
 
         deadline = time.monotonic() + settle
         while len(self._forward) < 50 and time.monotonic() < deadline:
@@ -472,7 +376,8 @@ class MocapFusion:
         wrote: list[tuple[str, str, float, float]] = []
         found = await check_vehicles(links, rules, write=write, names=set(names), wrote=wrote)
         for vehicle, name, old, new in wrote:
-            self.notify("operator", f"--set-params: {vehicle} {name} {old:g} -> {new:g}"
+            (emit or (lambda *_: None))(
+                "operator", f"--set-params: {vehicle} {name} {old:g} -> {new:g}"
                         + (" (PX4 applies it after a reboot)" if name == "EKF2_EV_DELAY"
                            else ""))
         self.param_problems = [(m.vehicle, m.text()) for m in found]
@@ -528,88 +433,3 @@ def _round(x: float | None) -> float | None:
     return None if x is None else round(x, 3)
 
 
-async def _safe_action(link, action: str, flight) -> None:
-    """Zero setpoint, then PX4's Hold or Land for one vehicle; a failure is an event."""
-    try:
-        link.send_velocity(np.zeros(3))
-        call = link.action.hold if action == "hold" else link.action.land
-        for i in range(3):
-            try:
-                await call()
-                return
-            except Exception:  # noqa: BLE001 (MAVSDK's ActionError)
-                if i == 2:
-                    raise
-                await asyncio.sleep(0.3)
-    except Exception as e:  # noqa: BLE001
-        flight.event("fault", f"mocap: {link.name}: {action} failed ({e})")
-
-
-class ObservedTarget:
-    """A target without a link, as the mocap sees it: what the loop and the view read of
-    a VehicleLink (position, velocity, attitude, age, ...), from the target filter."""
-
-    def __init__(self, fusion: MocapFusion, cfg: VehicleConfig) -> None:
-        from mavsdk.plugins.telemetry import FlightMode
-
-        self.fusion = fusion
-        self.cfg = cfg
-        self.name = cfg.name
-        self.body = cfg.rigid_body
-        self.origin = np.zeros(3)
-        self.armed = False
-        self.in_air = False
-        self.flight_mode = FlightMode.UNKNOWN
-        self.battery = math.nan
-        self.local_ok = True
-        self.armable = False
-
-    @property
-    def position(self) -> np.ndarray:
-        est = self.fusion.target_estimate()
-        return np.full(3, np.nan) if est is None else est[0]
-
-    @property
-    def velocity(self) -> np.ndarray:
-        est = self.fusion.target_estimate()
-        return np.zeros(3) if est is None else est[1]
-
-    @property
-    def attitude(self) -> np.ndarray:
-        """Body FRD in NED (w, x, y, z), as VehicleLink.attitude."""
-        pose = self.fusion.pose(self.body)
-        return np.array([1.0, 0, 0, 0]) if pose is None else quat_enu_flu_to_ned_frd(pose[2])
-
-    def age(self, now: float | None = None) -> float:
-        return self.fusion.age(self.body, now)
-
-    def connected(self) -> bool:
-        return self.fusion.state_of(self.body) in ("ok", "stale")
-
-    def close(self) -> None:
-        pass
-
-
-def attach_mocap(flight, fusion: MocapFusion) -> MocapFusion:
-    """Hook `fusion` into `flight`: every vehicle we fly gets its pose through its own
-    MAVSDK mocap plugin; a target without a link is the mocap's (ObservedTarget); every
-    frame goes to flight.recorder.mocap(t, poses) when the flight records."""
-    cfg = flight.cfg
-    flight.mocap = fusion
-    if flight.target is None:
-        flight.target = ObservedTarget(fusion, cfg.target)
-    for v in cfg.vehicles:
-        link = flight.links.get(v.name)
-        if link is None or (v.role == "target" and v.target_mode != "fly"):
-            continue
-        fusion.attach(v.name, MavsdkSink(link.system, fusion.cfg),
-                      lambda link=link: link.origin)
-
-    def record(t: float, poses: dict, raw: dict, rejected: list) -> None:
-        rec = getattr(flight, "recorder", None)
-        if rec is not None:
-            rec.mocap(t, poses, raw, rejected)
-
-    fusion.on_frame = record
-    fusion.notify = flight.event
-    return fusion

@@ -10,7 +10,6 @@ protobuf through a native library).
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
@@ -73,10 +72,6 @@ SCHEMAS = {
 }
 
 INFO, WARNING, ERROR = 2, 3, 4
-
-
-def schema_bytes(name: str) -> bytes:
-    return json.dumps(SCHEMAS[name]).encode()
 
 
 def stamp(ns: int) -> dict:

@@ -17,12 +17,11 @@ def _lazy(module: str, name: str = "main"):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from gcs.evaluate import add_arguments as add_eval_arguments
-    from gcs.report import add_arguments as add_report_arguments
-    from gcs.run import add_fly_arguments, add_sim_arguments
-    from sitl.cli import add_arguments as add_sitl_arguments
-    from sitl.px4 import add_arguments as add_px4_arguments
-    from web.replay import add_arguments as add_replay_arguments
+    from gcs.cli.analysis import add_bench_arguments, add_eval_arguments
+    from gcs.cli.flight import add_fly_arguments, add_sim_arguments
+    from gcs.cli.log import add_replay_arguments, add_report_arguments
+    from gcs.cli.sitl import add_arguments as add_sitl_arguments
+    from gcs.cli.sitl import add_px4_arguments
 
     p = argparse.ArgumentParser(
         prog="swarmcap",
@@ -32,34 +31,27 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
     commands = [
         ("sim", "fly the mission with simulated PX4 vehicles (MAVSDK)", add_sim_arguments,
-         _lazy("gcs.run", "main_sim")),
+         _lazy("gcs.cli.flight", "main_sim")),
         ("fly", "fly the mission with the vehicles of a configuration", add_fly_arguments,
-         _lazy("gcs.run", "main_fly")),
+         _lazy("gcs.cli.flight", "main_fly")),
         ("sitl", "simulated PX4 vehicles on PX4 SITL's ports (no PX4 needed)",
-         add_sitl_arguments, _lazy("sitl.cli")),
+         add_sitl_arguments, _lazy("gcs.cli.sitl")),
         ("px4", "start N PX4 SITL (SIH) instances from a PX4-Autopilot build",
-         add_px4_arguments, _lazy("sitl.px4")),
+         add_px4_arguments, _lazy("gcs.cli.sitl", "main_px4")),
         ("eval", "evaluate methods over many simulated episodes", add_eval_arguments,
-         _lazy("gcs.evaluate")),
+         _lazy("gcs.cli.analysis", "main_eval")),
         ("replay", "replay a recorded flight in the web view (timeline: play, scrub)",
-         add_replay_arguments, _lazy("web.replay")),
+         add_replay_arguments, _lazy("gcs.cli.log", "main_replay")),
         ("report", "metrics, plots and a summary of a recorded flight", add_report_arguments,
-         _lazy("gcs.report")),
-        ("bench", "time one full mission step, numba vs plain numpy", _bench_arguments,
-         _lazy("gcs.bench")),
+         _lazy("gcs.cli.log", "main_report")),
+        ("bench", "time one full mission step, numba vs plain numpy", add_bench_arguments,
+         _lazy("gcs.cli.analysis", "main_bench")),
     ]
     for name, help_text, add, func in commands:
         c = sub.add_parser(name, help=help_text)
         add(c)
         c.set_defaults(func=func)
     return p
-
-
-def _bench_arguments(b: argparse.ArgumentParser) -> None:
-    b.add_argument("--n", type=int, nargs="+", default=[4, 16, 64, 100, 256],
-                   help="capture-UAV counts (default: 4 16 64 100 256)")
-    b.add_argument("--ticks", type=int, default=300, help="timed ticks per size")
-    b.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 
 def main(argv: list[str] | None = None) -> int:

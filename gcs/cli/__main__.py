@@ -1,0 +1,7 @@
+"""`python -m gcs.cli ...`: the same as the `swarmcap` command."""
+
+import sys
+
+from gcs.cli import main
+
+sys.exit(main())

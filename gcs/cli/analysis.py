@@ -1,0 +1,148 @@
+"""`swarmcap eval` and `swarmcap bench`: the method over many simulated episodes, and the
+cost of one mission step. Bad arguments are refused in one line (exit 2)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+from gcs.analysis.bench import GOALS, bench_row
+from gcs.analysis.evaluate import EvalError, Plan, figures, public, run, summarise, table
+from mission.methods import VARIANTS, variant_params
+from mission.params import TARGET_STRATEGIES, ParamError, load_params, read_toml
+from mission.sim import SimOptions
+
+__all__ = ["add_bench_arguments", "add_eval_arguments", "main_bench", "main_eval"]
+
+
+def add_eval_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--episodes", type=int, default=1000, help="episodes per method and N")
+    p.add_argument("--pursuers", type=int, nargs="+", default=[4],
+                   help="capture-UAV counts (several give the scaling table)")
+    p.add_argument("--method", nargs="+", default=["swarmcap"],
+                   help=f"methods, or 'all' (known: {', '.join(VARIANTS)})")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--json", action="store_true", help="print JSON instead of tables")
+    p.add_argument("--plots", metavar="DIR", help="write PNG figures into DIR")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="an existing dask cluster (default: a local one)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local workers (default: one per core; 1 runs in this process)")
+    p.add_argument("--config", metavar="TOML", help="mission parameter overrides")
+    p.add_argument("--gap-tolerance", type=float, default=None,
+                   help="success rule's gap tolerance (default 0.2; 0.1 is the strict rule)")
+    p.add_argument("--target", choices=TARGET_STRATEGIES, default=None,
+                   help="target strategy (default: game)")
+    p.add_argument("--timeout", type=float, default=None, help="episode timeout, s")
+    p.add_argument("--noise", type=float, default=0.0, help="position noise std, m")
+    p.add_argument("--gust", type=float, default=0.0, help="wind gust std, m/s")
+    p.add_argument("--sweep-episodes", type=int, default=100,
+                   help="episodes per point of the success-vs-N plot")
+
+
+def _plan(args: argparse.Namespace) -> Plan:
+    methods = list(VARIANTS) if args.method == ["all"] else [
+        m for arg in args.method for m in arg.split(",") if m]
+    for m in methods:
+        if m not in VARIANTS:
+            raise EvalError(f"unknown method {m!r} (known: all, {', '.join(VARIANTS)})")
+    if args.episodes <= 0:
+        raise EvalError(f"--episodes {args.episodes}: must be > 0")
+    for n in args.pursuers:
+        if not 1 <= n <= 256:
+            raise EvalError(f"--pursuers {n}: must be in 1..256")
+    if args.workers is not None and args.workers < 1:
+        raise EvalError(f"--workers {args.workers}: must be >= 1")
+    if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
+        raise EvalError(f"--timeout {args.timeout}: must be a number of seconds > 0")
+    for name in ("noise", "gust"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise EvalError(f"--{name} {v}: must be a number >= 0")
+    overrides: dict[str, Any] = {}
+    if args.config:
+        load_params(args.config)  # refuses a bad file, naming the field
+        overrides = read_toml(args.config)  # only what it sets overrides the variants
+        overrides.pop("method", None)
+    if args.gap_tolerance is not None:
+        overrides.setdefault("capture", {})["gap_tolerance"] = args.gap_tolerance
+    if args.target is not None:
+        overrides.setdefault("target", {})["strategy"] = args.target
+    for m in methods:
+        variant_params(m, overrides)  # validates, naming the field
+    opts = SimOptions(timeout=args.timeout, noise_std=args.noise, gust_std=args.gust)
+    return Plan(methods, list(args.pursuers), args.episodes, args.seed, overrides, opts)
+
+
+def main_eval(args: argparse.Namespace) -> int:
+    try:
+        plan = _plan(args)
+        results = run(plan, args.scheduler, args.workers, progress=not args.json)
+    except (EvalError, ParamError, ValueError) as e:
+        print(f"swarmcap eval: {e}", file=sys.stderr)
+        return 2
+    stats = {key: summarise(rows) for key, rows in results.items()}
+    tol = variant_params(plan.methods[0], plan.overrides).capture
+    rule = (f"success: every UAV within r_l +- r_x, every gap within +-{tol.gap_tolerance:.0%} "
+            f"of even, held {tol.dwell:g} s; timeout {tol.timeout:g} s")
+    if args.json:
+        first = plan.pursuers[0]
+        out = {
+            "seed": plan.seed, "episodes": plan.episodes, "rule": rule,
+            "pursuers": plan.pursuers,
+            "methods": {m: public(stats[(m, first)]) for m in plan.methods},
+            "results": [{"method": m, "n": n, **public(stats[(m, n)])}
+                        for n in plan.pursuers for m in plan.methods],
+        }
+        print(json.dumps(out, indent=2, allow_nan=True))
+    else:
+        for n in plan.pursuers:
+            print(table({m: stats[(m, n)] for m in plan.methods},
+                        f"\nN = {n} capture UAVs, {plan.episodes} episodes, seed {plan.seed}; "
+                        f"{rule}"))
+    if args.plots:
+        paths = figures(args.plots, plan, stats, sweep_episodes=args.sweep_episodes,
+                        scheduler=args.scheduler, workers=args.workers)
+        if not args.json:
+            print("\nplots: " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def add_bench_arguments(b: argparse.ArgumentParser) -> None:
+    b.add_argument("--n", type=int, nargs="+", default=[4, 16, 64, 100, 256],
+                   help="capture-UAV counts (default: 4 16 64 100 256)")
+    b.add_argument("--ticks", type=int, default=300, help="timed ticks per size")
+    b.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+
+def main_bench(args: argparse.Namespace) -> int:
+    if args.ticks < 5:
+        print("swarmcap bench: --ticks must be >= 5", file=sys.stderr)
+        return 2
+    if any(n < 1 or n > 1024 for n in args.n):
+        print("swarmcap bench: --n values must be in 1..1024", file=sys.stderr)
+        return 2
+    result = {}
+    for solver, key in (("riccati", "ticks"), ("iterative", "iterative_ticks")):
+        rows = []
+        for n in args.n:
+            rows.append(bench_row(n, solver, args.ticks))
+            if not args.json:
+                r = rows[-1]
+                goal = GOALS.get((solver, n))
+                mark = "" if goal is None else (
+                    f"  goal < {goal:g} ms: {'met' if r['median_ms'] < goal else 'MISSED'}")
+                if len(rows) == 1:
+                    print(f"\n{solver} game solver: one full mission step (ms)")
+                    print(f"{'N':>5} {'median':>9} {'p99':>9} {'numpy med':>10} "
+                          f"{'numpy p99':>10} {'ratio':>7}")
+                print(f"{n:>5} {r['median_ms']:>9.4f} {r['p99_ms']:>9.4f} "
+                      f"{r['numpy_median_ms']:>10.3f} {r['numpy_p99_ms']:>10.3f} "
+                      f"{r['ratio']:>6.0f}x{mark}", flush=True)
+        result[key] = rows
+    if args.json:
+        print(json.dumps(result, indent=2))
+    return 0

@@ -1,0 +1,181 @@
+"""`swarmcap sim` and `swarmcap fly`: connect, check, take off, fly the mission, land.
+
+`sim` starts simulated PX4 vehicles (sitl.SimSwarm: 4 capture + 1 target by default) on
+PX4 SITL's ports and flies them through the same MAVSDK path as `fly` does a real or SITL
+swarm from its configuration file. SIGINT (Ctrl-C) and SIGTERM land every vehicle and
+wait for them. `--headless --duration T --json` prints the flight's summary as JSON, with
+each vehicle's outcome. Exit codes (gcs.flight.outcome): 0 every vehicle ended on the
+ground, 3 any did not (or is unknown), 2 bad input, 1 the flight could not start.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import sys
+from pathlib import Path
+
+from gcs.cli.run import FlyOptions, ViewOptions, fly, sim_layout, sim_mocap
+from gcs.config import ConfigError, load_config
+from gcs.flight.link import LinkError
+from gcs.flight.outcome import EXIT_BAD_INPUT, EXIT_NOT_STARTED, exit_code
+
+__all__ = ["add_fly_arguments", "add_sim_arguments", "main_fly", "main_sim"]
+
+MAX_PURSUERS = 32
+
+
+def add_sim_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--pursuers", type=int, default=4,
+                   help=f"capture vehicles (default 4, at most {MAX_PURSUERS})")
+    p.add_argument("--mocap", action="store_true",
+                   help="the simulated motion capture as every vehicle's position source "
+                        "(EKF2 vision, GPS off) and the target seen through it")
+    p.add_argument("--vehicle", metavar="VEHICLE.toml", default=None,
+                   help="the simulated vehicles' response model (swarmcap fit --out)")
+    p.add_argument("--keep-params", action="store_true",
+                   help="do not write the simulated vehicles' failsafe parameters (they boot "
+                        "with PX4's defaults, which pre-flight refuses)")
+    _common(p)
+
+
+def add_fly_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", help="ground-station configuration (TOML)")
+    p.add_argument("--set-params", action="store_true",
+                   help="write the PX4 parameters pre-flight finds unsafe or wrong: the "
+                        "failsafes (land on setpoint and link loss, Return under the fence, "
+                        "PX4's geofence around ours) and, with mocap, EKF2's vision settings")
+    _common(p)
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--headless", action="store_true", help="no web view")
+    p.add_argument("--duration", type=float, default=None,
+                   help="seconds of mission flight before landing (default: until Ctrl-C)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--exclude", action="append", default=[], metavar="NAME",
+                   help="leave a capture vehicle out (it stays on the ground), repeatable")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address the web view binds (default 127.0.0.1; elsewhere its "
+                        "controls are disabled unless --allow-remote-control)")
+    p.add_argument("--port", type=int, default=8080,
+                   help="web view port (default 8080; the next free one if taken)")
+    p.add_argument("--allow-remote-control", action="store_true",
+                   help="enable the web view's controls when bound to a non-loopback host "
+                        "(still only for a browser with the printed token)")
+    p.add_argument("--token", default=None,
+                   help="the web view's secret (default: a new one each run, printed in "
+                        "its address); give one to keep a bookmark working")
+    p.add_argument("--record", metavar="FILE.mcap", default=None,
+                   help="record the flight to this MCAP file (default: "
+                        "recordings/<sim|flight>-<date>-<time>.mcap)")
+    p.add_argument("--no-record", action="store_true", help="do not record the flight")
+
+
+def _bad(args: argparse.Namespace) -> str | None:
+    """What is wrong with the common arguments, or None."""
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        return f"--duration {args.duration}: must be a number of seconds > 0"
+    if not 0 <= args.port <= 65535:
+        return f"--port {args.port}: must be in 0..65535"
+    if args.token is not None and len(args.token) < 16:
+        return "--token: must be at least 16 characters (it is the view's only secret)"
+    return None
+
+
+def _options(args: argparse.Namespace, kind: str, **kw) -> FlyOptions:
+    from gcs.log.writer import default_path
+
+    record = None if args.no_record else (args.record or default_path(kind=kind))
+    view = None if args.headless else ViewOptions(args.host, args.port,
+                                                  args.allow_remote_control, args.token)
+    return FlyOptions(duration=args.duration, view=view, exclude=tuple(args.exclude),
+                      record=record, command=" ".join(["swarmcap"] + sys.argv[1:]),
+                      status_every=0.0 if args.headless else 2.0, **kw)
+
+
+def _report(summary: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(_jsonable(summary), indent=2))
+        return
+    print("\nflight summary")
+    for k, v in summary.items():
+        if k not in ("events", "outcomes"):
+            print(f"  {k:<28} {v}")
+    print("\nvehicles")
+    for o in summary["outcomes"]:
+        pos = "?" if o["position"] is None else "({:.1f}, {:.1f}, {:.1f})".format(*o["position"])
+        print(f"  {o['name']:<8} {o['state']:<17} at {pos:<20} {o['what']}")
+
+
+def _jsonable(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def _finish(summary: dict, as_json: bool) -> int:
+    _report(summary, as_json)
+    from gcs.flight.outcome import VehicleOutcome
+
+    outcomes = [VehicleOutcome(o["name"], o["state"], o["position"], o["what"])
+                for o in summary["outcomes"]]
+    return exit_code(outcomes, summary["started"])
+
+
+def main_sim(args: argparse.Namespace) -> int:
+    from sitl.swarm import SimSwarm
+
+    bad = _bad(args)
+    if not 1 <= args.pursuers <= MAX_PURSUERS:
+        bad = f"--pursuers {args.pursuers}: must be in 1..{MAX_PURSUERS}"
+    spec_kw = {}
+    if args.vehicle:
+        from gcs.config import load_vehicle
+
+        try:
+            spec_kw["model"] = load_vehicle(args.vehicle)
+        except ConfigError as e:
+            bad = f"--vehicle: {e}"
+    if bad:
+        print(f"swarmcap sim: {bad}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    cfg, specs = sim_layout(args.pursuers, mocap=args.mocap,
+                            failsafe="px4", **spec_kw)
+    log = None if args.json else print
+    try:
+        with SimSwarm(specs) as swarm:
+            source = sim_mocap(cfg, swarm) if args.mocap else None
+            opts = _options(args, "sim", set_params=not args.keep_params, mocap_source=source)
+            summary = asyncio.run(fly(cfg, opts, log=log))
+    except (OSError, LinkError, RuntimeError) as e:
+        print(f"swarmcap sim: {e}", file=sys.stderr)
+        return EXIT_NOT_STARTED
+    return _finish(summary, args.json)
+
+
+def main_fly(args: argparse.Namespace) -> int:
+    bad = _bad(args)
+    if bad:
+        print(f"swarmcap fly: {bad}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        cfg = load_config(args.config)
+    except ConfigError as e:
+        print(f"swarmcap fly: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    log = None if args.json else print
+    try:
+        opts = _options(args, "flight", wait_start=True, set_params=args.set_params,
+                        config_text=Path(args.config).read_text())
+        summary = asyncio.run(fly(cfg, opts, log=log))
+    except (LinkError, RuntimeError) as e:
+        print(f"swarmcap fly: {e}", file=sys.stderr)
+        return EXIT_NOT_STARTED
+    return _finish(summary, args.json)

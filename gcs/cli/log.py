@@ -1,0 +1,112 @@
+"""`swarmcap replay` and `swarmcap report`: a recorded flight in the web view, and its
+metrics, figures and summary."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import signal
+import sys
+from pathlib import Path
+
+from gcs.log.markdown import fmt as _f
+from gcs.log.markdown import write_report
+from gcs.log.metrics import flight_metrics
+from gcs.log.reader import RecordingError, read_recording
+from gcs.log.replay import serve
+
+__all__ = ["add_replay_arguments", "add_report_arguments", "main_replay", "main_report"]
+
+
+def add_replay_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", help="a recording (swarmcap sim / fly --record)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8080,
+                   help="web view port (default 8080; the next free one if taken)")
+    p.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1)")
+    p.add_argument("--start", type=float, default=0.0,
+                   help="start this many seconds into the recording")
+    p.add_argument("--duration", type=float, default=None,
+                   help="stop serving after this many seconds (default: until Ctrl-C)")
+    p.add_argument("--token", default=None,
+                   help="the view's secret (default: a new one, printed in its address)")
+
+
+def main_replay(args: argparse.Namespace) -> int:
+    try:
+        rec = read_recording(args.file)
+        if not len(rec):
+            raise RecordingError(f"{args.file}: no control ticks to replay")
+    except RecordingError as e:
+        print(f"swarmcap replay: {e}", file=sys.stderr)
+        return 2
+    if rec.truncated:
+        print(f"swarmcap replay: warning: {rec.describe()}", file=sys.stderr)
+    else:
+        print(rec.describe())
+    if not 0 < args.speed <= 64:
+        print(f"swarmcap replay: --speed {args.speed}: must be in (0, 64]", file=sys.stderr)
+        return 2
+
+    async def run() -> None:
+        task = asyncio.current_task()
+        loop = asyncio.get_running_loop()
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(signal.SIGINT, task.cancel)
+        print("Ctrl-C to stop", flush=True)
+        with contextlib.suppress(asyncio.CancelledError):
+            await serve(rec, args.host, args.port, args.speed, args.start, args.duration,
+                        log=lambda s: print(s, flush=True), token=args.token)
+
+    asyncio.run(run())
+    return 0
+
+
+def add_report_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", metavar="FILE.mcap", help="a flight recording (swarmcap sim/fly "
+                   "--record)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="where to write the report (default: <FILE stem>-report/ next to it)")
+
+
+def _line(x) -> str:
+    return " ".join(str(x).split())
+
+
+def main_report(args: argparse.Namespace) -> int:
+    src = Path(args.file)
+    try:
+        rec = read_recording(src)
+    except RecordingError as e:
+        print(f"swarmcap report: {_line(e)}", file=sys.stderr)
+        return 2
+    if not len(rec):
+        why = f"truncated ({rec.problem}) " if rec.truncated else ""
+        print(f"swarmcap report: {_line(f'{src}: {why}before its first complete control tick')}"
+              ": nothing to report", file=sys.stderr)
+        return 2
+    if rec.truncated:
+        print(f"swarmcap report: warning: {_line(rec.describe())}; reporting that part",
+              file=sys.stderr)
+    out = Path(args.out) if args.out else src.with_name(f"{src.stem}-report")
+    m = flight_metrics(rec)
+    try:
+        paths = write_report(rec, out, m)
+    except OSError as e:
+        print(f"swarmcap report: cannot write {out}: {e.strerror or e}", file=sys.stderr)
+        return 2
+    for p in paths:
+        print(p)
+    lo = m["loop"]
+    cap = f"captured at {m['capture_time_s']:.2f} s" if m["success"] else "not captured"
+    sep = (f"min separation {m['min_separation_m']:.2f} m ({'-'.join(m['closest_pair'])} at "
+           f"{m['closest_time_s']:.1f} s)" if m["closest_pair"] else "min separation -")
+    print(f"{cap}; path {m['path_length_total_m']:.1f} m total, "
+          f"{_f(m['path_length_mean_m'], 'm', 1)} per UAV; {sep}; "
+          f"collisions {m['collisions']}")
+    print(f"{m['ticks']} ticks, {m['duration_s']:.1f} s; loop lateness p99 "
+          f"{_f(lo['lateness_ms']['p99'])} ms, compute p99 {_f(lo['compute_ms']['p99'])} ms, "
+          f"overruns {lo['overruns']}; safety-filter corrections "
+          f"{m['safety_filter_corrections']}")
+    return 0

@@ -1,0 +1,209 @@
+"""The control tick: observe -> mission step -> dispatch -> one TickRecord.
+
+Observe: every capture vehicle's latest telemetry (world frame); a vehicle silent for
+`link_timeout`, disconnected, without a position, excluded or taken out by a fault is
+inactive, and the mission re-assigns the rest. The target comes from its `TargetSource`
+(its own link, or the mocap's filter); a target silent for `link_timeout` is unknown and
+the capture UAVs hover (search) until it is back. Step: the one mission step
+(`mission.step.Mission`, as the simulator and the evaluation run it). Dispatch (when the
+flight flies): each active capture vehicle its velocity setpoint, a target we fly its
+strategy's command. The tick then notes what changed (phases, links, the target, the
+geofence, the separation filter, capture) as events of its record.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from gcs.config import GcsConfig
+from gcs.flight.tick import Event, TickRecord, frozen
+from mission.capture import PHASE_NAMES
+from mission.evader import evader_command, initial_state, target_kernel, waypoint_array
+from mission.step import Mission, StepOutput
+
+__all__ = ["Control", "LinkTarget"]
+
+FILTER_EVENT_EVERY = 2.0  # s: at most one (quiet) separation-filter event this often
+
+
+class LinkTarget:
+    """The target's state from its own link (what we fly, or a linked target we watch)."""
+
+    def __init__(self, link, timeout: float) -> None:
+        self.link = link
+        self.timeout = timeout
+
+    def estimate(self, now: float) -> tuple[np.ndarray, np.ndarray, bool]:
+        """(position, velocity, known): unknown once silent for `timeout`."""
+        p = self.link.position
+        ok = (self.link.age(now) <= self.timeout and self.link.connected()
+              and bool(np.isfinite(p).all()))
+        return p, self.link.velocity, ok
+
+
+class Control:
+    """Ticks the mission for a flight's links; `tick(...)` returns the TickRecord.
+
+    emit(kind, text, quiet) raises a flight event and returns it; lost(link) is called
+    once when a capture vehicle leaves the mission for silence (the flight lands it, in
+    case it still hears us: MAVSDK would otherwise keep re-sending its last setpoint)."""
+
+    def __init__(self, cfg: GcsConfig, captures: list, target_link, target_source,
+                 fly_target: bool, emit: Callable[..., Event],
+                 lost: Callable[[object], None]) -> None:
+        self.cfg = cfg
+        self.captures = captures
+        self.target_link = target_link
+        self.target_source = target_source
+        self.fly_target = fly_target
+        self.mission = Mission(cfg.mission, len(captures))
+        self._emit = emit
+        self._lost = lost
+        self.excluded: set[str] = set()  # left out by the operator (--exclude)
+        self.faulted: dict[str, str] = {}  # out after a fault (a lost mocap body...): why
+        self._kp = cfg.mission.kernel()
+        self._tk = target_kernel(cfg.mission.target)
+        self._wp = waypoint_array(cfg.mission.target)
+        self._tstate = initial_state(self._tk)
+        self._prev: TickRecord | None = None
+        self._target_known: bool | None = None
+        self._filter_window, self._filter_since = 0, 0.0
+        self._captured = False
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Load the compiled step and strategy before the loop, so tick 0 is on time."""
+        n = len(self.captures)
+        pos = np.stack([np.arange(n, dtype=float) * 3, np.zeros(n), np.full(n, 3.0)], 1)
+        self.mission.step(0.0, pos, np.zeros((n, 3)), np.array([0.0, 9, 3]), np.zeros(3))
+        evader_command(self._kp, self._tk, np.array([0.0, 9, 3]), np.zeros(3), pos,
+                       np.zeros((n, 3)), np.ones(n, bool), self._wp, self._tstate.copy(),
+                       np.zeros(3))
+        self.mission.reset()
+
+    def set_params(self, params) -> None:
+        """New mission parameters (validated) from the next tick on."""
+        self.mission.set_params(params)
+        self._kp = self.mission.params.kernel()
+
+    def in_mission(self, name: str) -> bool:
+        return name not in self.excluded and name not in self.faulted
+
+    # -- one tick ----------------------------------------------------------------------------
+
+    def tick(self, k: int, t: float, now: float, mode: str, send: bool, timing) -> TickRecord:
+        """Tick k at mission time t (monotonic `now` its start); `send`: dispatch the
+        commands; timing: (lateness, overruns) of the schedule."""
+        events: list[Event] = []
+
+        def emit(kind: str, text: str, quiet: bool = False) -> None:
+            events.append(self._emit(kind, text, quiet))
+
+        n = len(self.captures)
+        samples = [c.sample(now) for c in self.captures]
+        pos = np.array([s.position for s in samples]).reshape(n, 3)
+        vel = np.array([s.velocity for s in samples]).reshape(n, 3)
+        active = np.array([self.in_mission(s.name) and s.connected
+                           and s.age <= self.cfg.flight.link_timeout
+                           and bool(np.isfinite(s.position).all()) for s in samples], bool)
+        oldest = max((s.age for s, a in zip(samples, active, strict=True) if a), default=0.0)
+        pos = np.where(active[:, None], pos, np.nan_to_num(pos))
+        vel = np.where(active[:, None], vel, 0.0)
+        tpos, tvel, known = self.target_source.estimate(now)
+        tpos = np.asarray(tpos, float)
+        if not np.isfinite(tpos).all():
+            prev = self._prev.target_position if self._prev is not None else np.zeros(3)
+            tpos, tvel, known = np.array(prev), np.zeros(3), False
+        tsample = self.target_link.sample(now)
+        oldest = max(oldest, tsample.age if known else 0.0)
+        self._note_links(samples, active, known, tsample, now, emit)
+
+        out = self.mission.step(t, pos, vel, tpos, tvel, active=active, target_known=known)
+        commands = np.full((n, 3), np.nan)
+        tcmd = np.full(3, np.nan)
+        if send:
+            for i, c in enumerate(self.captures):
+                if active[i]:
+                    c.send_velocity(out.commands[i])
+                    commands[i] = out.commands[i]
+            if self.fly_target and known and self.in_mission(self.target_link.name):
+                cmd = np.zeros(3)
+                evader_command(self._kp, self._tk, tpos, tvel, pos, vel, active, self._wp,
+                               self._tstate, cmd)
+                self.target_link.send_velocity(cmd)
+                tcmd = cmd
+        compute = time.monotonic() - now
+
+        allp = np.vstack([pos[active], tpos])
+        min_sep = math.inf
+        if len(allp) > 1:
+            d = np.linalg.norm(allp[:, None] - allp[None], axis=2)
+            min_sep = float(d[np.triu_indices(len(allp), 1)].min())
+        self._note_mission(t, out, emit)
+        p = self.mission.params.pipeline
+        lateness, overruns = timing
+        rec = TickRecord(
+            k=k, t=t, mono=now, mode=str(mode),
+            captures=tuple(c.name for c in self.captures), target=self.target_link.name,
+            vehicles=tuple(samples) + (tsample,), positions=frozen(pos),
+            velocities=frozen(vel), active=_frozen_bool(active),
+            target_position=frozen(tpos), target_velocity=frozen(tvel),
+            target_known=bool(known), out=out, commands=frozen(commands),
+            target_command=frozen(tcmd), r_l=float(p.r_l), r_x=float(p.r_x),
+            min_separation=min_sep, lateness=float(lateness), compute=compute,
+            telemetry_age=float(oldest), overruns=int(overruns), events=tuple(events))
+        self._prev = rec
+        return rec
+
+    # -- what changed ------------------------------------------------------------------------
+
+    def _note_links(self, samples, active, known, tsample, now, emit) -> None:
+        prev = self._prev
+        if prev is not None:
+            for i in np.flatnonzero(prev.active & ~active):
+                c, s = self.captures[i], samples[i]
+                why = (self.faulted[s.name] if s.name in self.faulted else "left out"
+                       if s.name in self.excluded else f"silent {s.age:.2f} s")
+                emit("link", f"{s.name} left the mission ({why}); re-assigning")
+                if s.name not in self.faulted and s.name not in self.excluded:
+                    self._lost(c)
+            for i in np.flatnonzero(~prev.active & active):
+                emit("link", f"{samples[i].name} is back")
+        if self._target_known is not None and known != self._target_known:
+            if known:
+                emit("link", f"target {tsample.name} seen again: pursuit resumes")
+            else:
+                emit("link", f"target {tsample.name} lost (silent {tsample.age:.2f} s): "
+                     "the capture UAVs hover until it is back")
+                if self.fly_target and self.in_mission(self.target_link.name):
+                    self._lost(self.target_link)
+        self._target_known = bool(known)
+
+    def _note_mission(self, t: float, out: StepOutput, emit) -> None:
+        prev = self._prev.out if self._prev is not None else None
+        if prev is not None:
+            for i in np.flatnonzero(prev.phase != out.phase):
+                emit("phase", f"{self.captures[i].name}: {PHASE_NAMES[prev.phase[i]]} -> "
+                     f"{PHASE_NAMES[out.phase[i]]}", quiet=True)
+            if out.fenced and not prev.fenced:
+                emit("safety", f"geofence holds {out.fenced} vehicle(s) at the fence")
+        self._filter_window += out.filtered
+        if self._filter_window and t - self._filter_since >= FILTER_EVENT_EVERY:
+            emit("safety", f"separation filter corrected {self._filter_window} pair commands "
+                 f"in {t - self._filter_since:.1f} s", quiet=True)
+            self._filter_window, self._filter_since = 0, t
+        elif not self._filter_window:
+            self._filter_since = t
+        if out.captured and not self._captured:
+            self._captured = True
+            emit("phase", f"target captured at {out.capture_time:.2f} s")
+
+
+def _frozen_bool(a) -> np.ndarray:
+    out = np.array(a, dtype=bool)
+    out.flags.writeable = False
+    return out

@@ -1,0 +1,388 @@
+"""Links to the vehicles over MAVSDK 4: discovery, telemetry, commands with timeouts.
+
+Every vehicle of the configuration is discovered on its URL and matched by system id.
+Only MAVSDK's public API is used: a synchronous `mavsdk.Mavsdk`, its `System`s, the
+synchronous plugins built from them (Telemetry, Offboard, Action, Mocap) and, for the
+parameter protocol, `mavsdk.asyncio.System(system)` with `ParamAsync`. The asyncio
+wrappers hold the synchronous objects privately and offer no way to reach them, so the
+synchronous side is the owner and the asyncio side is built on it, not the reverse.
+
+- Telemetry arrives on MAVSDK's callback thread and is kept as the latest value with its
+  arrival time (monotonic); callbacks only copy (a blocking call in one deadlocks MAVSDK).
+- Setpoints go out through the one Offboard plugin of the vehicle (a non-blocking send;
+  MAVSDK re-sends the last one at 20 Hz until `stop`, or until the vehicle reports a mode
+  other than Offboard). One plugin serves setpoints and start / stop: a second instance
+  has no setpoint and its start is refused.
+- Commands use the plugins' callback forms (`land_async(cb)`, ...), awaited with a
+  timeout of ours: no thread is held, so a vehicle that never answers cannot hang the
+  ground station or its shutdown. MAVSDK gives a command up itself after 2 s (four sends
+  0.5 s apart). A refusal raises `CommandError` with PX4's last status texts, which carry
+  its reason (the MAVLink acknowledgement carries none).
+- Parameters (blocking calls, up to 3 s each) run on the default executor; `close_all`
+  waits for calls still in flight before destroying MAVSDK (destroying it under a blocking
+  call leaves that thread stuck for ever).
+
+World frame ENU; NED only here, at the vehicle boundary: world = origin + enu(local NED).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import math
+import time
+from collections.abc import Callable
+
+import mavsdk
+import numpy as np
+from mavsdk.asyncio import System as AsyncSystem
+from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
+from mavsdk.plugins.action import Action, ActionResult
+from mavsdk.plugins.offboard import Offboard, OffboardResult, VelocityNedYaw
+from mavsdk.plugins.telemetry import FlightMode, LandedState, StatusTextType, Telemetry
+
+from gcs.config import GcsConfig, VehicleConfig
+from gcs.flight.tick import VehicleSample
+from mission.frames import GeoRef, enu_to_ned, ned_to_enu
+
+__all__ = ["CommandError", "LinkError", "VehicleLink", "close_all", "connect",
+           "connect_isolated"]
+
+STATUS_KEPT = 8  # status texts kept per vehicle
+_OK = (ActionResult.SUCCESS, OffboardResult.SUCCESS)
+
+
+class LinkError(RuntimeError):
+    """Vehicles could not be reached or matched; the message says which."""
+
+
+class CommandError(RuntimeError):
+    """A vehicle refused a command or did not answer in time."""
+
+    def __init__(self, vehicle: str, command: str, result: str, reason: str = "") -> None:
+        self.vehicle, self.command, self.result, self.reason = vehicle, command, result, reason
+        super().__init__(f"{vehicle}: {command} {result.lower().replace('_', ' ')}"
+                         + (f" ({reason})" if reason else ""))
+
+
+class VehicleLink:
+    """One vehicle: the latest telemetry in the world frame, and its commands."""
+
+    def __init__(self, cfg: VehicleConfig, system, world=None, timeout: float = 5.0) -> None:
+        self.cfg = cfg
+        self.name = cfg.name
+        self.system = system  # mavsdk.System (synchronous)
+        self.timeout = timeout
+        # origin "home": the home position, placed in the world by the geodetic reference.
+        self._georef = GeoRef(*world) if cfg.origin == "home" and world else None
+        self.origin = np.full(3, np.nan) if self._georef else np.array(cfg.origin, float)
+        self.pos_ned = np.full(3, np.nan)
+        self.vel_ned = np.zeros(3)
+        self.t_pv = -math.inf  # monotonic arrival of the last position-velocity
+        self.armed = False
+        self.flight_mode = FlightMode.UNKNOWN
+        self.battery = math.nan  # fraction 0..1
+        self.local_ok = False
+        self.armable = False
+        self.landed_state = LandedState.UNKNOWN
+        self.attitude = np.array([1.0, 0.0, 0.0, 0.0])  # w, x, y, z (NED body)
+        self.status: collections.deque[tuple[float, str, str]] = collections.deque(
+            maxlen=STATUS_KEPT)  # (monotonic, severity, text)
+        self._tel = Telemetry(system)
+        self._offboard = Offboard(system)
+        self._action = Action(system)
+        self._param = ParamAsync(AsyncSystem(system))
+        self._pending: set[asyncio.Future] = set()
+        self._subscribe()
+
+    def _subscribe(self) -> None:
+        t = self._tel
+
+        def pv(d, _):
+            p, v = d.position, d.velocity
+            self.pos_ned = np.array([p.north_m, p.east_m, p.down_m])
+            self.vel_ned = np.array([v.north_m_s, v.east_m_s, v.down_m_s])
+            self.t_pv = time.monotonic()
+
+        def armed(a, _):
+            self.armed = bool(a)
+
+        def mode(m, _):
+            self.flight_mode = FlightMode(m)
+
+        def battery(b, _):
+            self.battery = float(b.remaining_percent) / 100.0
+
+        def health(h, _):
+            self.local_ok = bool(h.is_local_position_ok)
+            self.armable = bool(h.is_armable)
+
+        def landed(s, _):
+            self.landed_state = LandedState(s)
+
+        def quat(q, _):
+            self.attitude = np.array([q.w, q.x, q.y, q.z])
+
+        def status(s, _):
+            self.status.append((time.monotonic(), StatusTextType(s.type).name, s.text))
+
+        def home(h, _):
+            if self._georef is not None:
+                self.origin = self._georef.to_enu(h.latitude_deg, h.longitude_deg,
+                                                  h.absolute_altitude_m)
+
+        t.subscribe_position_velocity_ned(pv)
+        t.subscribe_armed(armed)
+        t.subscribe_flight_mode(mode)
+        t.subscribe_battery(battery)
+        t.subscribe_health(health)
+        t.subscribe_landed_state(landed)
+        t.subscribe_attitude_quaternion(quat)
+        t.subscribe_status_text(status)
+        if self._georef is not None:
+            t.subscribe_home(home)
+
+    # -- state in the world frame ---------------------------------------------------------
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.origin + ned_to_enu(self.pos_ned)
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return ned_to_enu(self.vel_ned)
+
+    @property
+    def in_air(self) -> bool:
+        return self.landed_state in (LandedState.IN_AIR, LandedState.TAKING_OFF,
+                                     LandedState.LANDING)
+
+    def flight_mode_name(self) -> str:
+        return self.flight_mode.name
+
+    def age(self, now: float | None = None) -> float:
+        """Seconds since the last position-velocity message."""
+        return (time.monotonic() if now is None else now) - self.t_pv
+
+    def connected(self) -> bool:
+        return bool(self.system.is_connected())
+
+    def sample(self, now: float) -> VehicleSample:
+        """The latest telemetry as one tick reads it."""
+        return VehicleSample(
+            name=self.name, position=self.position, velocity=self.velocity,
+            attitude=self.attitude, position_ned=self.pos_ned, velocity_ned=self.vel_ned,
+            origin=self.origin, armed=self.armed, mode=self.flight_mode.name,
+            battery=self.battery, connected=self.connected(), age=self.age(now),
+            local_ok=self.local_ok, in_air=self.in_air)
+
+    def reasons(self, since: float = -math.inf, least: str = "WARNING") -> list[str]:
+        """PX4's status texts since `since` (monotonic) of severity `least` or worse."""
+        order = [t.name for t in StatusTextType]
+        return [text for t, sev, text in self.status
+                if t >= since and order.index(sev) >= order.index(least)]
+
+    # -- setpoints (any thread, non-blocking) ---------------------------------------------------
+
+    def send_velocity(self, v_world: np.ndarray, yaw_deg: float = 0.0) -> None:
+        """Velocity setpoint (world ENU, m/s)."""
+        n = enu_to_ned(v_world)
+        self._offboard.set_velocity_ned(VelocityNedYaw(float(n[0]), float(n[1]),
+                                                       float(n[2]), yaw_deg))
+
+    def hold_now(self) -> None:
+        """From any thread (the watchdog): stop streaming setpoints and ask for Hold; does
+        not wait for the answer."""
+        self._offboard.stop_async(lambda *_: None)
+
+    # -- commands (awaited with a timeout; CommandError on refusal) ---------------------------
+
+    async def _run(self, what: str, start: Callable, *args, timeout: float | None = None):
+        loop = asyncio.get_running_loop()
+        fut = loop.create_future()
+
+        def done(result, *_):
+            loop.call_soon_threadsafe(lambda: fut.done() or fut.set_result(result))
+
+        t0 = time.monotonic()
+        start(*args, done)
+        try:
+            result = await asyncio.wait_for(asyncio.shield(fut), timeout or self.timeout)
+        except TimeoutError:
+            raise CommandError(self.name, what, "TIMEOUT",
+                               "; ".join(self.reasons(t0 - 1.0))) from None
+        if result not in _OK:
+            # PX4's reason follows its refusal as a status text: give it a moment.
+            await asyncio.sleep(0.1)
+            raise CommandError(self.name, what, result.name, "; ".join(self.reasons(t0 - 1.0)))
+        return result
+
+    async def arm(self) -> None:
+        await self._run("arm", self._action.arm_async)
+
+    async def disarm(self) -> None:
+        await self._run("disarm", self._action.disarm_async)
+
+    async def takeoff(self) -> None:
+        await self._run("take-off", self._action.takeoff_async)
+
+    async def set_takeoff_altitude(self, metres: float) -> None:
+        await self._run("set take-off altitude", self._action.set_takeoff_altitude_async,
+                        float(metres))
+
+    async def land(self) -> None:
+        await self._run("land", self._action.land_async)
+
+    async def hold(self) -> None:
+        await self._run("hold", self._action.hold_async)
+
+    async def return_to_launch(self) -> None:
+        await self._run("return", self._action.return_to_launch_async)
+
+    async def kill(self) -> None:
+        await self._run("kill", self._action.kill_async)
+
+    async def start_offboard(self) -> None:
+        await self._run("offboard", self._offboard.start_async)
+
+    async def stop_offboard(self) -> None:
+        """Stop the setpoint stream (MAVSDK stops re-sending at once) and ask for Hold."""
+        await self._run("offboard stop", self._offboard.stop_async)
+
+    # -- parameters ---------------------------------------------------------------------------
+
+    async def get_param(self, name: str, kind: str) -> float:
+        """PX4 parameter `name` of `kind` "int" or "float"; CommandError if unreadable."""
+        call = self._param.get_param_int if kind == "int" else self._param.get_param_float
+        return float(await self._param_call(f"read {name}", call(name)))
+
+    async def set_param(self, name: str, kind: str, value: float) -> None:
+        if kind == "int":
+            coro = self._param.set_param_int(name, int(value))
+        else:
+            coro = self._param.set_param_float(name, float(value))
+        await self._param_call(f"write {name}", coro)
+
+    async def _param_call(self, what: str, coro):
+        task = asyncio.ensure_future(coro)
+        self._pending.add(task)
+        task.add_done_callback(self._pending.discard)
+        try:
+            return await asyncio.wait_for(asyncio.shield(task), self.timeout)
+        except TimeoutError:
+            raise CommandError(self.name, what, "TIMEOUT") from None
+        except ParamError as e:
+            raise CommandError(self.name, what, e.result.name) from None
+
+    async def drain(self, timeout: float = 4.0) -> None:
+        """Wait for parameter calls still in flight (MAVSDK ends each within 3 s)."""
+        if self._pending:
+            await asyncio.wait(set(self._pending), timeout=timeout)
+
+    def close(self) -> None:
+        for p in (self._tel, self._offboard, self._action):
+            p.destroy()
+
+
+# -- MAVSDK's console output --------------------------------------------------------------------
+
+_quiet = False
+_last_said: dict[str, float] = {}
+
+
+def _log_filter(level, message, *_) -> bool:
+    """True drops the line: debug and info always; a repeated warning or error (a dead
+    link makes MAVSDK say "Sending message failed" at every send) at most every 5 s."""
+    if level <= mavsdk.LogLevel.INFO:
+        return True
+    now = time.monotonic()
+    if now - _last_said.get(message, -math.inf) < 5.0:
+        return True
+    _last_said[message] = now
+    return False
+
+
+def quiet_mavsdk() -> None:
+    """Keep MAVSDK's console output to what an operator should read."""
+    global _quiet
+    if not _quiet:
+        mavsdk.log_subscribe(_log_filter)
+        _quiet = True
+
+
+# -- connecting ------------------------------------------------------------------------------
+
+
+async def connect(cfg: GcsConfig, timeout: float = 15.0):
+    """A MAVSDK ground station with every configured vehicle discovered by system id.
+
+    Returns ([mavsdk], {name: VehicleLink}); LinkError lists the vehicles not found."""
+    return await _connect(cfg, [list(cfg.vehicles)], timeout)
+
+
+async def connect_isolated(cfg: GcsConfig, timeout: float = 15.0):
+    """`connect` with one MAVSDK instance per URL: ([instances], {name: VehicleLink}).
+
+    MAVSDK sends a message without a target system (VISION_POSITION_ESTIMATE, ODOMETRY:
+    MAVLink gives them none) on every connection of its instance, and PX4 fuses a vision
+    pose from any sender: with one instance for the swarm every vehicle would fuse every
+    vehicle's pose (measured: each simulated vehicle received 4 poses per frame, flew on
+    the last one, and drifted metres away). One instance per link keeps each pose on its
+    vehicle's link (the configuration refuses mocap vehicles sharing a URL)."""
+    groups: dict[str, list[VehicleConfig]] = {}
+    for v in cfg.vehicles:
+        groups.setdefault(v.url, []).append(v)
+    return await _connect(cfg, list(groups.values()), timeout)
+
+
+async def _connect(cfg: GcsConfig, groups: list, timeout: float):
+    quiet_mavsdk()
+    instances, links = [], {}
+    world = cfg.world.as_tuple() if cfg.world is not None else None
+    try:
+        for vehicles in groups:
+            m = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(
+                mavsdk.ComponentType.GROUND_STATION))
+            instances.append(m)
+            for url in dict.fromkeys(v.url for v in vehicles):
+                try:
+                    m.add_any_connection_with_handle(url)
+                except Exception as e:  # noqa: BLE001 (MAVSDK raises its own types)
+                    raise LinkError(f"cannot open {url}: {e}") from None
+        want = {v.system_id: (v, m) for vehicles, m in zip(groups, instances, strict=True)
+                for v in vehicles}
+        deadline = time.monotonic() + timeout
+        found: dict[int, object] = {}
+        while True:
+            for vehicles, m in zip(groups, instances, strict=True):
+                ids = {v.system_id for v in vehicles}
+                for s in m.get_systems():
+                    sid = s.get_system_id()
+                    if sid in ids and sid not in found:
+                        found[sid] = s
+            if set(want) <= set(found) or time.monotonic() > deadline:
+                break
+            await asyncio.sleep(0.1)
+        missing = sorted(set(want) - set(found))
+        if missing:
+            names = ", ".join(f"{want[i][0].name} (system id {i}, {want[i][0].url})"
+                              for i in missing)
+            raise LinkError(f"not found within {timeout:g} s: {names}")
+        t = cfg.flight.command_timeout
+        links = {want[i][0].name: VehicleLink(want[i][0], found[i], world, t) for i in want}
+        return instances, links
+    except BaseException:
+        for m in instances:
+            m.destroy()
+        raise
+
+
+async def close_all(instances, links: dict) -> None:
+    """Wait for calls in flight, then close every link and MAVSDK instance (the setpoint
+    streams stop with them)."""
+    await asyncio.gather(*(v.drain() for v in links.values() if hasattr(v, "drain")))
+    for v in links.values():
+        v.close()
+    for m in instances:
+        m.destroy()
+

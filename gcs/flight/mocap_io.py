@@ -1,0 +1,149 @@
+"""The mocap's ends: where frames come from, where poses go, and the target it shows.
+
+- `open_source`: libmotioncapture's connection (vicon, optitrack, qualisys, vrpn, mock),
+  or the simulator's `sitl.mocap_sim.SimMocap` for `swarmcap sim --mocap` (same interface:
+  waitForNextFrame(), rigidBodies).
+- `MavsdkSink`: one vehicle's pose feed through MAVSDK's synchronous mocap plugin
+  (VISION_POSITION_ESTIMATE or ODOMETRY, callable from the mocap thread).
+- `ObservedTarget` / `MocapTarget`: a target seen only through the mocap, as the control
+  tick reads a vehicle (its sample) and a target (its estimate), from the target filter.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from gcs.config import MocapConfig, VehicleConfig
+from gcs.flight.tick import VehicleSample
+from mission.frames import euler_from_quat_ned, quat_enu_flu_to_ned_frd
+
+__all__ = ["MavsdkSink", "MocapError", "MocapTarget", "ObservedTarget", "open_source",
+           "pose_covariance"]
+
+_COV_DIAG = (0, 6, 11, 15, 18, 20)  # diagonal of a 6x6 upper triangle, row-major (21)
+
+
+class MocapError(RuntimeError):
+    """The mocap source could not be opened or used; the message says which."""
+
+
+def open_source(cfg: MocapConfig, sim=None):
+    """The frame source of `cfg`: a libmotioncapture connection, or `sim` (a SimMocap)
+    for system "sim"."""
+    if cfg.system == "sim":
+        if sim is None:
+            raise MocapError("mocap.system = 'sim': the simulated mocap exists only in "
+                             "`swarmcap sim --mocap`")
+        return sim
+    import motioncapture
+
+    opts = {"rigid_bodies": cfg.mock_bodies} if cfg.system == "mock" else {"hostname": cfg.host}
+    try:
+        return motioncapture.connect(cfg.system, opts)
+    except RuntimeError as e:
+        where = "" if cfg.system == "mock" else f" at {cfg.host}"
+        raise MocapError(f"mocap: cannot connect to {cfg.system}{where}: {e}") from None
+
+
+def pose_covariance(pos_std: float, angle_std: float) -> list[float]:
+    """The 21-entry upper triangle (x, y, z, roll, pitch, yaw) with a diagonal covariance."""
+    cov = [0.0] * 21
+    for k, i in enumerate(_COV_DIAG):
+        cov[i] = (pos_std if k < 3 else angle_std) ** 2
+    return cov
+
+
+class MavsdkSink:
+    """One vehicle's mocap feed: MAVSDK's synchronous mocap plugin on its (synchronous,
+    public) System; a send is a non-blocking MAVLink message."""
+
+    def __init__(self, system, cfg: MocapConfig) -> None:
+        from mavsdk.plugins.mocap import Mocap
+
+        self._plugin = Mocap(system)
+        self._odometry = cfg.message == "odometry"
+        self._cov = pose_covariance(cfg.noise, cfg.angle_noise)
+
+    def send(self, time_usec: int, pos_ned: np.ndarray, q_ned_frd: np.ndarray,
+             reset_counter: int) -> None:
+        from mavsdk.plugins import mocap as m
+
+        pos = m.PositionBody(float(pos_ned[0]), float(pos_ned[1]), float(pos_ned[2]))
+        cov = m.Covariance(self._cov)
+        if self._odometry:
+            # LOCAL_FRD (PX4 refuses MOCAP_NED) and estimator VISION: PX4 routes MOCAP
+            # odometry to vehicle_mocap_odometry, which EKF2 does not fuse.
+            nan = math.nan
+            msg = m.Odometry(time_usec, m.Odometry.MavFrame.LOCAL_FRD, pos,
+                             m.Quaternion(*(float(c) for c in q_ned_frd)),
+                             m.SpeedBody(nan, nan, nan), m.AngularVelocityBody(nan, nan, nan),
+                             cov, m.Covariance([nan]), reset_counter,
+                             m.Odometry.MavEstimatorType.VISION, 100)
+            self._plugin.set_odometry(msg)
+        else:
+            roll, pitch, yaw = euler_from_quat_ned(q_ned_frd)
+            self._plugin.set_vision_position_estimate(m.VisionPositionEstimate(
+                time_usec, pos, m.AngleBody(roll, pitch, yaw), cov, reset_counter))
+
+    def close(self) -> None:
+        self._plugin.destroy()
+
+
+class MocapTarget:
+    """The target's state from the mocap's filter (gcs.flight.control's target source):
+    unknown before its first fix and once its body is lost (the estimate then stops where
+    the track was)."""
+
+    def __init__(self, fusion) -> None:
+        self.fusion = fusion
+
+    def estimate(self, now: float) -> tuple[np.ndarray, np.ndarray, bool]:
+        est = self.fusion.target_estimate(now)
+        if est is None:
+            return np.full(3, np.nan), np.zeros(3), False
+        return est[0], est[1], self.fusion.state_of(self.fusion.target_body, now) != "lost"
+
+
+class ObservedTarget:
+    """A target without a link, as the mocap sees it: what the tick and the view read of
+    a VehicleLink (its sample, position, velocity, age), from the target filter."""
+
+    name: str
+
+    def __init__(self, fusion, cfg: VehicleConfig) -> None:
+        self.fusion = fusion
+        self.cfg = cfg
+        self.name = cfg.name
+        self.body = cfg.rigid_body
+        self.origin = np.zeros(3)
+
+    @property
+    def position(self) -> np.ndarray:
+        est = self.fusion.target_estimate()
+        return np.full(3, np.nan) if est is None else est[0]
+
+    @property
+    def velocity(self) -> np.ndarray:
+        est = self.fusion.target_estimate()
+        return np.zeros(3) if est is None else est[1]
+
+    def age(self, now: float | None = None) -> float:
+        return self.fusion.age(self.body, now)
+
+    def connected(self) -> bool:
+        return self.fusion.state_of(self.body) in ("ok", "stale")
+
+    def sample(self, now: float) -> VehicleSample:
+        pose = self.fusion.pose(self.body)
+        att = np.array([1.0, 0, 0, 0]) if pose is None else quat_enu_flu_to_ned_frd(pose[2])
+        nan3 = np.full(3, np.nan)
+        return VehicleSample(
+            name=self.name, position=self.position, velocity=self.velocity, attitude=att,
+            position_ned=nan3, velocity_ned=nan3, origin=self.origin, armed=False,
+            mode="UNKNOWN", battery=math.nan, connected=self.connected(),
+            age=self.age(now), local_ok=True, in_air=False)
+
+    def close(self) -> None:
+        """Nothing to close: the mocap owns the track."""

@@ -1,0 +1,333 @@
+"""Flight recording to MCAP: every tick record, the events and the mocap frames.
+
+The recorder is an observer of the flight (gcs.flight.tick): the control tick hands it
+the tick's immutable record, which it only queues (a few microseconds); a writer thread
+encodes JSON and writes the MCAP file (topics and schemas: gcs.log.topics), so recording
+costs the loop almost nothing. The writer closes its chunk and flushes the file every
+`flush_every` seconds: a process killed with SIGKILL leaves a file that reads (with
+`gcs.log.reader.read_recording`) up to that moment. Times are the tick's wall-clock log
+time. The configuration is embedded as metadata ("swarmcap": names, roles, versions;
+"config": the configuration as JSON, and the TOML text when the flight was read from a
+file).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import platform
+import queue
+import threading
+import time
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from gcs.flight.tick import Event, Observer, TickRecord
+from gcs.log import foxglove as fx
+from gcs.log.topics import (
+    EVENTS,
+    LOOP,
+    MISSION,
+    MOCAP,
+    PROFILE,
+    SCENE,
+    SCHEMA_VERSION,
+    SCHEMAS,
+    TF,
+    pose_topic,
+    state_topic,
+)
+from mission import scene
+from mission.capture import PHASE_NAMES
+
+__all__ = ["Recorder", "config_json", "default_path"]
+
+LIFETIME = 0.5  # s: a vehicle no longer drawn (lost position) leaves Foxglove's scene
+ROUND = 4  # decimals kept: 0.1 mm, 0.1 mm/s; compresses far better than full doubles
+
+
+def default_path(directory: str | Path = "recordings", kind: str = "flight") -> Path:
+    """recordings/<kind>-YYYYmmdd-HHMMSS.mcap (a suffix added if it exists)."""
+    d = Path(directory)
+    base = f"{kind}-{datetime.now():%Y%m%d-%H%M%S}"
+    p = d / f"{base}.mcap"
+    i = 1
+    while p.exists():
+        p = d / f"{base}-{i}.mcap"
+        i += 1
+    return p
+
+
+def _v(a) -> list:
+    """A vector as a rounded list, non-finite entries as null."""
+    a = np.round(np.asarray(a, float), ROUND)
+    if np.isfinite(a).all():
+        return a.tolist()
+    return [float(x) if math.isfinite(x) else None for x in a.tolist()]
+
+
+def _xyz(a) -> dict:
+    x, y, z = _v(a)
+    return {"x": x, "y": y, "z": z}
+
+
+def _f(x: float, nd: int = ROUND):
+    x = float(x)
+    return round(x, nd) if math.isfinite(x) else None
+
+
+def config_json(cfg) -> str:
+    """The configuration (a GcsConfig dataclass) as JSON."""
+    def conv(o):
+        if dataclasses.is_dataclass(o):
+            return {f.name: conv(getattr(o, f.name)) for f in dataclasses.fields(o)}
+        if isinstance(o, tuple | list):
+            return [conv(x) for x in o]
+        if isinstance(o, dict):
+            return {str(k): conv(v) for k, v in o.items()}
+        if isinstance(o, float) and not math.isfinite(o):
+            return None
+        return o
+
+    return json.dumps(conv(cfg))
+
+
+class Recorder(Observer):
+    """Records one flight of configuration `cfg` to `path`; `on_tick`, `on_event` and
+    `mocap` only queue; `close()` finishes the file."""
+
+    def __init__(self, path: str | Path, cfg, config_text: str | None = None,
+                 command: str = "", flush_every: float = 1.0, scene_rate: float = 10.0,
+                 chunk_size: int = 512 * 1024, log=None) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fp = open(self.path, "wb")  # noqa: SIM115 (closed by close())
+        self._w = Writer(self._fp, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._w.start(profile=PROFILE, library="swarmcap")
+        self.cfg = cfg
+        self.log = log
+        self.names = [v.name for v in cfg.captures] + [cfg.target.name]
+        self.n = len(self.names) - 1
+        self._mono0 = time.monotonic()
+        self._wall0 = time.time_ns()
+        self._flush_every = flush_every
+        self._scene_every = 1.0 / scene_rate
+        self._last_scene = -math.inf
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self.messages = 0
+        self.tick_seconds: list[float] = []  # time each on_tick took in the control loop
+        self.dropped = 0
+        self.error: str | None = None
+        self._ids: dict[str, int] = {}
+        self._register()
+        meta = {"schema_version": SCHEMA_VERSION, "captures": ",".join(self.names[:-1]),
+                "target": self.names[-1], "dt": repr(cfg.mission.dt), "command": command,
+                "started": datetime.now().astimezone().isoformat(timespec="seconds"),
+                "host": platform.node(), "pid": str(os.getpid())}
+        self._w.add_metadata("swarmcap", meta)
+        conf = {"json": config_json(cfg)}
+        if config_text is not None:
+            conf["toml"] = config_text
+        self._w.add_metadata("config", conf)
+        self._w.flush()
+        self._thread = threading.Thread(target=self._run, name="swarmcap-recorder",
+                                        daemon=True)
+        self._thread.start()
+
+    def _register(self) -> None:
+        schema_ids = {}
+        for name, s in {**SCHEMAS, **fx.SCHEMAS}.items():
+            schema_ids[name] = self._w.register_schema(name, "jsonschema", json.dumps(s).encode())
+
+        def chan(topic: str, schema: str) -> None:
+            self._ids[topic] = self._w.register_channel(topic, "json", schema_ids[schema])
+
+        chan(MISSION, "swarmcap.Mission")
+        chan(LOOP, "swarmcap.Loop")
+        chan(EVENTS, "foxglove.Log")
+        chan(TF, "foxglove.FrameTransforms")
+        chan(SCENE, "foxglove.SceneUpdate")
+        chan(MOCAP, "swarmcap.MocapFrame")
+        for name in self.names:
+            chan(state_topic(name), "swarmcap.VehicleState")
+            chan(pose_topic(name), "foxglove.PoseInFrame")
+
+    # -- the loop's side: queue only ---------------------------------------------------------
+
+    def log_time(self, mono: float) -> int:
+        return self._wall0 + int((mono - self._mono0) * 1e9)
+
+    def on_tick(self, record: TickRecord) -> None:
+        t0 = time.perf_counter()
+        self._q.put(("tick", record))
+        self.tick_seconds.append(time.perf_counter() - t0)
+
+    def on_event(self, event: Event) -> None:
+        self._q.put(("event", time.monotonic(), event))
+
+    def mocap(self, frame_time: float, bodies: dict, raw: dict | None = None,
+              rejected=()) -> None:
+        """A mocap frame: `raw` {name: (position, quaternion wxyz)} as the source gave every
+        body (its axes), `bodies` the same for the mapped ones in the world ENU frame,
+        `rejected` the names rejected as outliers (the mocap thread calls this)."""
+        self._q.put(("mocap", frame_time, bodies, raw or {}, tuple(rejected)))
+
+    def close(self) -> dict:
+        """Write what is queued, finish the file (summary, footer); returns the stats."""
+        self._q.put(None)
+        self._thread.join(timeout=30)
+        cost = np.array(self.tick_seconds or [math.nan]) * 1e3
+        return {"path": str(self.path), "messages": self.messages,
+                "tick_cost_p50_ms": float(np.median(cost)),
+                "tick_cost_p99_ms": float(np.percentile(cost, 99)),
+                "bytes": self.path.stat().st_size if self.path.exists() else 0,
+                "error": self.error}
+
+    # -- the writer thread -----------------------------------------------------------------
+
+    def _run(self) -> None:
+        last_flush = time.monotonic()
+        try:
+            while True:
+                try:
+                    item = self._q.get(timeout=self._flush_every / 2)
+                except queue.Empty:
+                    item = ()
+                if item is None:
+                    break
+                if item:
+                    getattr(self, "_write_" + item[0])(*item[1:])
+                if time.monotonic() - last_flush >= self._flush_every:
+                    self._w.flush()
+                    last_flush = time.monotonic()
+        except Exception as e:  # noqa: BLE001 (recording must never stop the flight)
+            self.error = f"recording stopped: {e}"
+            if self.log:
+                self.log(f"recorder: {self.error}")
+            while self._q.get() is not None:
+                self.dropped += 1
+        finally:
+            try:
+                self._w.finish()
+            finally:
+                self._fp.close()
+
+    def _put(self, topic: str, ns: int, msg: dict) -> None:
+        self._w.add_message(self._ids[topic], log_time=ns, publish_time=ns,
+                            data=json.dumps(msg, separators=(",", ":")).encode())
+        self.messages += 1
+
+    def _write_event(self, mono: float, e: Event) -> None:
+        ns = self.log_time(mono)
+        level = fx.WARNING if e.kind in ("safety", "fault") else fx.INFO
+        self._put(EVENTS, ns, {"timestamp": fx.stamp(ns), "level": level, "message": e.text,
+                               "name": e.kind, "file": "", "line": 0, "t": round(e.t, 3)})
+
+    def _write_mocap(self, frame_time: float, bodies: dict, raw: dict, rejected) -> None:
+        ns = self.log_time(frame_time)
+
+        def pose(k, p, q, **extra):
+            return {"name": k, "position": _xyz(p),
+                    "orientation": dict(zip("wxyz", _v(q), strict=True)), **extra}
+
+        self._put(MOCAP, ns, {
+            "frame_time": round(frame_time - self._mono0, 6),
+            "raw": [pose(k, p, q) for k, (p, q) in raw.items()],
+            "bodies": [pose(k, p, q, rejected=k in rejected) for k, (p, q) in bodies.items()]})
+
+    def _write_tick(self, r: TickRecord) -> None:
+        ns = self.log_time(r.mono)
+        k = r.k
+        t = round(float(r.t), 4)
+        out = r.out
+        self._put(MISSION, ns, {
+            "k": k, "t": t, "mode": r.mode, "centre": _xyz(out.centre),
+            "ring_angle": _f(out.ring_angle), "r_l": r.r_l, "r_x": r.r_x,
+            "captured": bool(out.captured), "capture_time": _f(out.capture_time),
+            "filtered": int(out.filtered), "fenced": int(out.fenced),
+            "reassigned": bool(out.reassigned), "active": int(r.active.sum()),
+            "min_separation": _f(r.min_separation), "target_known": bool(r.target_known),
+            "target": {"position": _xyz(r.target_position),
+                       "velocity": _xyz(r.target_velocity)}})
+        self._put(LOOP, ns, {"k": k, "t": t, "lateness_ms": _f(r.lateness * 1e3, 3),
+                             "compute_ms": _f(r.compute * 1e3, 3),
+                             "telemetry_age_ms": _f(r.telemetry_age * 1e3, 2),
+                             "overruns": int(r.overruns)})
+        transforms, world_att = [], []
+        n = r.n
+        for i, s in enumerate(r.vehicles):
+            is_target = i == n
+            p = r.target_position if is_target else r.positions[i]
+            v = r.target_velocity if is_target else r.velocities[i]
+            cmd = r.target_command if is_target else r.commands[i]
+            if is_target:
+                extra = {"role": "target", "phase": None, "phase_code": -1, "assigned": -1,
+                         "active": True, "game_converged": True, "game_iterations": 0}
+            else:
+                ph = int(out.phase[i])
+                extra = {"role": "capture", "phase": PHASE_NAMES[ph], "phase_code": ph,
+                         "assigned": int(out.assigned[i]), "active": bool(r.active[i]),
+                         "predicted": _xyz(out.predicted[i]),
+                         "game_converged": bool(out.converged[i]),
+                         "game_iterations": int(out.iterations[i])}
+            qw = scene.attitude_enu(s.attitude)
+            world_att.append(qw)
+            sent = bool(np.isfinite(cmd).all())
+            self._put(state_topic(s.name), ns, {
+                "k": k, "t": t, "position": _xyz(p), "velocity": _xyz(v),
+                "attitude_ned": dict(zip("wxyz", _v(s.attitude), strict=True)),
+                "commanded": sent, **({"command": _xyz(cmd)} if sent else {}), **extra,
+                "raw": {"position_ned": _xyz(s.position_ned), "velocity_ned": _xyz(
+                    s.velocity_ned), "origin": _xyz(s.origin), "armed": bool(s.armed),
+                        "flight_mode": s.mode, "battery": _f(s.battery, 3),
+                        "connected": bool(s.connected), "link_age": _f(s.age, 3),
+                        "local_position_ok": bool(s.local_ok), "in_air": bool(s.in_air)}})
+            if np.isfinite(p).all():
+                ps = fx.pose(np.round(p, ROUND), qw)
+                self._put(pose_topic(s.name), ns, {"timestamp": fx.stamp(ns),
+                                                   "frame_id": "world", "pose": ps})
+                transforms.append({"timestamp": fx.stamp(ns), "parent_frame_id": "world",
+                                   "child_frame_id": s.name, "translation": ps["position"],
+                                   "rotation": ps["orientation"]})
+        self._put(TF, ns, {"transforms": transforms})
+        if r.mono - self._last_scene >= self._scene_every or k % 60 == 0:
+            self._last_scene = r.mono
+            self._put(SCENE, ns, self._scene(ns, r, world_att))
+
+    def _scene(self, ns: int, r: TickRecord, att) -> dict:
+        ents = []
+        out = r.out
+        for i, name in enumerate(self.names):
+            p = r.target_position if i == self.n else r.positions[i]
+            if not np.isfinite(p).all():
+                continue
+            rgb = (scene.TARGET_COLOUR if i == self.n else
+                   scene.PHASE_COLOURS[int(out.phase[i])])
+            label = name if i == self.n else f"{name} {PHASE_NAMES[int(out.phase[i])]}"
+            ents.append(fx.entity(ns, f"vehicle/{name}", lifetime=LIFETIME, cubes=[{
+                "pose": fx.pose(p, att[i]), "size": fx.vec((0.3, 0.3, 0.08)),
+                "color": fx.color(rgb)}], texts=[fx.text(np.asarray(p) + (0, 0, 0.3), label)]))
+        k = int(r.active.sum())
+        centre = np.asarray(out.centre)
+        ring = centre + scene.circle(r.r_l, 48)[:, 0]
+        pts = scene.capture_points(out.centre, r.r_l, k, out.ring_angle)
+        inner = centre + scene.circle(r.r_l - r.r_x, 32)[:, 0]
+        outer = centre + scene.circle(r.r_l + r.r_x, 32)[:, 0]
+        pred = out.predicted[r.active & np.isfinite(out.predicted).all(1)]
+        ents.append(fx.entity(ns, "pipeline", lifetime=LIFETIME, lines=[
+            fx.line(ring, (20, 90, 200), kind=1),
+            fx.line(inner, (60, 160, 255), kind=1, thickness=1.0, a=0.6),
+            fx.line(outer, (60, 160, 255), kind=1, thickness=1.0, a=0.6)],
+            spheres=[fx.sphere(q, 0.1, (20, 20, 200)) for q in pts]
+            + [fx.sphere(q, 0.12, (255, 0, 200), 0.8) for q in pred]))
+        if r.k % 60 == 1:  # the fence does not move: every ~2 s is enough to seek to
+            lo, hi = self.cfg.geofence
+            ents.append(fx.entity(ns, "geofence", lines=[fx.line(
+                scene.box_edges(lo, hi).reshape(-1, 3), (200, 60, 60), kind=2,
+                thickness=1.5)]))
+        return {"deletions": [], "entities": ents}
