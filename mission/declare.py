@@ -372,8 +372,8 @@ def reference(cls: type, table: str) -> list[str]:
             nested.append((full, spec.items or sub, spec.items is not None))
             continue
         default = _default(f)
-        allowed = spec.allowed().removeprefix("must be ") or _type_name(
-            next(t for t in _union(tp) if t is not type(None)))
+        allowed = spec.allowed().removeprefix("must be ") or " or ".join(
+            _type_name(t) for t in _union(tp) if t is not type(None))
         rows.append(f"| `{full}` | {'required' if default is MISSING else _shown(default)} "
                     f"| {spec.unit} | {allowed} | {spec.doc} |")
     for full, sub, array in nested:

@@ -2,23 +2,34 @@
 
 The commander copies the PX4 behaviour the ground station has to live with: modes that
 cannot run are refused ("Switching to Offboard is currently not available" without a
-setpoint younger than COM_OF_LOSS_T); arming is refused when not ready, when the battery
-is critical, or when the intended mode cannot run; losing the offboard setpoints while
-armed triggers the failsafe, which with no RC is Return (COM_OBL_RC_ACT's manual modes
-need RC, so NAV_RCL_ACT decides). A failsafe action holds until the user selects a mode
-or the vehicle disarms; after disarming the intended mode (Offboard) is reported and
-arming stays denied until another mode is selected.
+setpoint younger than COM_OF_LOSS_T; Return without a global position); arming is
+refused when not ready, when the battery is critical, or when the intended mode cannot
+run. Failsafes select their actions by PX4's parameters (sitl.failsafe): losing the
+offboard setpoints while armed (COM_OBL_RC_ACT; its manual modes need RC, so NAV_RCL_ACT
+decides), the ground station's heartbeat (NAV_DLL_ACT), PX4's own geofence around home
+(GF_MAX_HOR_DIST, GF_MAX_VER_DIST, GF_ACTION) and the battery (COM_LOW_BAT_ACT); an
+action that cannot run falls back to Land. A failsafe holds until the user selects a mode
+or the vehicle disarms. On disarming PX4 returns to the last mode the user chose that
+allows arming (its UserModeIntention: after an Offboard flight ended by Land, Offboard),
+so arming stays denied until another mode is selected or setpoints stream again.
+Return climbs to RTL_RETURN_ALT above home, flies home, descends to RTL_DESCEND_ALT and
+lands.
 
 World frame ENU (z up, mission convention); local NED about the spawn point, which is
 the EKF origin; times in seconds since boot. `step(dt)` advances everything by dt.
 
-Estimate and truth: with GPS (the default) the estimator is perfect. With vision as the
+Estimate and truth: with GPS (the default) the estimator is perfect but for its height,
+`alt_bias` off the truth (PX4's barometer puts the local origin up to about a metre off
+the ground at home). With vision as the
 position source (EKF2_GPS_CTRL 0, EKF2_EV_CTRL bit 1; sitl.estimator) every controller
 flies on the estimate (`nav_position`, `yaw`) while the physics moves the truth
 (`position`, `true_yaw`): a wrong vision pose moves the real vehicle. Without a fresh
 vision pose the local position is invalid: modes that need it are refused, arming is
 denied, and an armed vehicle descends (PX4's position-loss failsafe: Descend, reported
 as Land, with no horizontal control).
+
+Long because PX4's commander is one state machine: its modes, arming checks, failsafes
+and the flight they drive are read together.
 """
 
 from __future__ import annotations
@@ -29,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from mission.frames import GRAVITY, enu_to_ned, ned_to_enu, wrap_pi
+from mission.frames import GRAVITY, enu_to_ned, wrap_pi
 from mission.vehicle import VehicleModel, VehicleParams
 from sitl.estimator import VisionEstimator, rotate_up, vision_mode
 from sitl.failsafe import (
@@ -42,7 +53,7 @@ from sitl.failsafe import (
     severity,
 )
 from sitl.modes import Mode
-from sitl.navigator import land_speed, limit_velocity, track
+from sitl.navigator import Navigator
 from sitl.params import ParamStore
 
 __all__ = ["Autopilot", "Setpoint"]
@@ -96,7 +107,7 @@ class Autopilot:
         self.armed = False
         self.landed = True
         self.user_mode = Mode.HOLD
-        self._after_disarm = Mode.HOLD  # the user mode PX4 returns to on disarming
+        self.after_disarm = Mode.HOLD  # the user mode PX4 returns to on disarming
         self.failsafe: Mode | str | None = None
         self.alt_bias = float(alt_bias)  # m: the height estimate's error (barometer)
         self.home = self.spawn + (0.0, 0.0, self.alt_bias)  # in the estimate's frame
@@ -114,9 +125,7 @@ class Autopilot:
         self.battery_drain = 0.0  # %/s while armed (fault injection)
         self.notices: list[tuple[int, str]] = []  # (severity, text) for STATUSTEXT
         self.cmd = np.zeros(3)  # last velocity command, world ENU
-        self._target = spawn.copy()  # hold / takeoff / land / return position
-        self._rtl_phase = ""
-        self._nav: Mode | str | None = None
+        self.navigator = Navigator(self)
         self._arm_time = 0.0
         self._took_off = False
         self._ground_time = 0.0
@@ -172,7 +181,7 @@ class Autopilot:
         """The estimated local NED position, as LOCAL_POSITION_NED reports it."""
         return enu_to_ned(self.nav_position - self.spawn)
 
-    def _nav_ground(self, nav_pos) -> float:
+    def nav_ground(self, nav_pos) -> float:
         """The ground's height in the estimate's frame."""
         return self.ground + float(nav_pos[2] - self.position[2])
 
@@ -207,7 +216,7 @@ class Autopilot:
         nav = self.nav_mode
         if nav is Mode.TAKEOFF:
             return mav.MAV_LANDED_STATE_TAKEOFF
-        if nav is Mode.LAND or (nav is Mode.RTL and self._rtl_phase == "land"):
+        if nav is Mode.LAND or (nav is Mode.RTL and self.navigator.rtl_phase == "land"):
             return mav.MAV_LANDED_STATE_LANDING
         return mav.MAV_LANDED_STATE_IN_AIR
 
@@ -260,7 +269,7 @@ class Autopilot:
         self._took_off = False
         self._landed_time = self.t
         self.failsafe = None
-        self._nav = None
+        self.navigator.reset()
         self.home = self.nav_position.copy()  # PX4 sets home on arming
         self.home_version += 1
         self.notify(INFO, "Armed by external command")
@@ -286,8 +295,8 @@ class Autopilot:
         self.failsafe = None  # the user takes over
         self.user_mode = mode
         if mode not in PREVENTS_ARMING:
-            self._after_disarm = mode  # PX4's UserModeIntention
-        self._nav = None  # re-enter, even the same mode
+            self.after_disarm = mode  # PX4's UserModeIntention
+        self.navigator.reset()  # re-enter, even the same mode
         return ACCEPTED
 
     def takeoff(self, altitude_amsl: float = math.nan, ref_alt: float = 0.0) -> int:
@@ -296,11 +305,10 @@ class Autopilot:
         result = self.set_mode(Mode.TAKEOFF)
         if result == ACCEPTED:
             pos = self.nav_position
-            ground = self._nav_ground(pos)
+            ground = self.nav_ground(pos)
             up = (ground + self.params["MIS_TAKEOFF_ALT"] if math.isnan(altitude_amsl)
                   else altitude_amsl - ref_alt)
-            self._target = np.array([pos[0], pos[1], max(up, ground + 0.5)])
-            self._nav = Mode.TAKEOFF
+            self.navigator.take_off_to(np.array([pos[0], pos[1], max(up, ground + 0.5)]))
         return result
 
     def offboard_setpoint(self, sp: Setpoint) -> None:
@@ -324,7 +332,7 @@ class Autopilot:
         self._check_failsafes()
         self._auto_disarm()
         if self.armed:
-            self.cmd = self._navigate()
+            self.cmd = self.navigator.command()
             self._fly(dt)
         else:
             self.cmd = np.zeros(3)
@@ -346,11 +354,11 @@ class Autopilot:
     def _disarm(self, text: str) -> None:
         self.armed = False
         self.failsafe = None
-        self._nav = None
+        self.navigator.reset()
         # PX4 returns to the last mode the user chose that allows arming (after an
         # Offboard flight ended by Land or a failsafe: Offboard, which refuses to arm
         # without setpoints).
-        self.user_mode = self._after_disarm
+        self.user_mode = self.after_disarm
         self.notify(INFO, text)
 
     def _trigger(self, action: Mode | str, why: str, label: str | None = None) -> None:
@@ -427,71 +435,6 @@ class Autopilot:
             delay = p["COM_DISARM_PRFLT"]
             if delay > 0 and self.t - self._arm_time >= delay:
                 self._disarm("Disarmed: no takeoff after arming")
-
-    def _enter(self, nav) -> None:
-        """Initialise the navigator for a newly active navigation state."""
-        self._nav = nav
-        pos = self.nav_position
-        if nav is Mode.HOLD or nav is Mode.LAND:
-            self._target = pos.copy()
-        elif nav is Mode.RTL:
-            climb_to = self.home[2] + self.params["RTL_RETURN_ALT"]
-            self._target = np.array([pos[0], pos[1], max(pos[2], climb_to)])
-            self._rtl_phase = "climb"
-        elif nav is Mode.TAKEOFF:  # entered by a mode change: PX4's default altitude
-            self._target = np.array([pos[0], pos[1],
-                                     self._nav_ground(pos) + self.params["MIS_TAKEOFF_ALT"]])
-
-    def _navigate(self) -> np.ndarray:
-        """The velocity command (world ENU) of the active navigation state."""
-        nav = self.nav_mode
-        if nav is not self._nav:
-            self._enter(nav)
-        p, pos = self.params, self.nav_position
-        if nav is Mode.OFFBOARD:
-            return self._offboard_command()
-        if nav is Mode.TAKEOFF:
-            v = track(pos, self._target, p)
-            v[2] = min(v[2], p["MPC_TKO_SPEED"])
-            if abs(self._target[2] - pos[2]) < 0.1:
-                self.user_mode = self._after_disarm = Mode.HOLD  # PX4 loiters once there
-                self._enter(Mode.HOLD)
-            return v
-        if nav is Mode.LAND or (nav is Mode.RTL and self._rtl_phase == "land"):
-            # Descend without a position: level, no horizontal control.
-            v = track(pos, self._target, p) if self.position_ok else np.zeros(3)
-            v[2] = -land_speed(pos[2] - self._nav_ground(pos), p)
-            return v
-        if nav is Mode.RTL:
-            if self._rtl_phase == "climb" and abs(self._target[2] - pos[2]) < 0.2:
-                self._rtl_phase = "return"
-                self._target = np.array([self.home[0], self.home[1], self._target[2]])
-            if (self._rtl_phase == "return"
-                    and math.hypot(*(self._target[:2] - pos[:2])) < 0.3):
-                self._rtl_phase = "descend"
-                self._target[2] = min(self._target[2], self.home[2] + p["RTL_DESCEND_ALT"])
-            if self._rtl_phase == "descend" and abs(self._target[2] - pos[2]) < 0.2:
-                self._rtl_phase = "land"
-            return track(pos, self._target, p)
-        return track(pos, self._target, p)  # HOLD (and any state that holds)
-
-    def _offboard_command(self) -> np.ndarray:
-        sp, p = self.setpoint, self.params
-        if sp is None:
-            return np.zeros(3)
-        v = np.zeros(3)
-        if sp.velocity is not None:
-            vel = np.asarray(sp.velocity, dtype=np.float64)
-            if sp.body:  # forward-right-down at the current heading
-                c, s = math.cos(self.yaw), math.sin(self.yaw)
-                vel = np.array([c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2]])
-            v = ned_to_enu(vel)
-        if sp.position is not None:
-            target = self.spawn + ned_to_enu(sp.position)
-            v = track(self.nav_position, target, p, feedforward=v,
-                      xy_max=p["MPC_XY_VEL_MAX"])
-        return limit_velocity(v, p["MPC_XY_VEL_MAX"], p["MPC_Z_VEL_MAX_UP"],
-                              p["MPC_Z_VEL_MAX_DN"])
 
     def _fly(self, dt: float) -> None:
         """Motors on: the calibrated velocity response, with the ground as a floor."""

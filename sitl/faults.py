@@ -16,7 +16,7 @@ __all__ = ["KINDS", "Faults", "LinkGate", "parse_fault"]
 
 KINDS = ("cut", "mute", "deaf", "weak", "battery")
 WEAK_HEIGHT = 1.0  # m above the ground a weak vehicle can still climb to
-BATTERY_FAULT_DRAIN = 5.0  # %/s of a battery fault: low in about 17 s
+BATTERY_FAULT_DRAIN = 10.0  # %/s of a battery fault: PX4's low level (15 %) in about 9 s
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,9 @@ converts a message's timestamp only once TIMESYNC with the sender has converged
 (Timesync::sync_stamp, 500 round trips), and MAVSDK 4 does not answer TIMESYNC. The
 truth (what a motion-capture system sees) is kept for a few seconds for tests and
 sitl.mocap_sim, readable from any thread.
+
+Long because the vehicle's loop, its sending and its receiving share one socket, one
+set of fault gates and one dispatch, and are read together.
 """
 
 from __future__ import annotations

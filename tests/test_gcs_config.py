@@ -92,7 +92,7 @@ def test_origin_from_home_needs_the_world_reference(tmp_path):
         load_config(f)
     f.write_text(f.read_text() + "\n[world]\nlat = 47.4\nlon = 8.5\nalt = 488.0\n")
     cfg = load_config(f)
-    assert cfg.captures[0].origin == "home" and cfg.world == (47.4, 8.5, 488.0)
+    assert cfg.captures[0].origin == "home" and cfg.world.as_tuple() == (47.4, 8.5, 488.0)
     f.write_text(f.read_text().replace("lat = 47.4", "lat = 147.4"))
     with pytest.raises(ConfigError, match="world.lat"):
         load_config(f)

@@ -76,6 +76,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(silent both ways), mute (no telemetry, still obeys), deaf "
                              "(telemetry, ignores commands), weak (cannot climb above 1 m), "
                              "battery (drains to PX4's low-battery failsafe); repeatable")
+    parser.add_argument("--faults-from-stdin", action="store_true",
+                        help="also take faults from standard input, one SYSID:KIND a line, "
+                             "applied at once (for scripts that fault a vehicle mid-flight)")
     parser.add_argument("--states", metavar="FILE", default=None,
                         help="write the vehicles' ground truth twice a second, one JSON object "
                              "per line: t, and each vehicle's sysid, position_enu (the world "
@@ -126,6 +129,25 @@ def _specs(args: argparse.Namespace):
     return out
 
 
+def read_faults(swarm: SimSwarm, lines, log=print) -> None:
+    """Apply a fault `SYSID:KIND` per line of `lines` at once (until they end)."""
+    from sitl.faults import parse_fault
+
+    for line in lines:
+        text = line.strip()
+        if not text:
+            continue
+        try:
+            sid, kind, _ = parse_fault(text)
+            v = swarm.vehicle(sid)
+        except (ValueError, KeyError) as e:
+            log(f"fault refused: {e}")
+            continue
+        now = swarm.elapsed()
+        swarm.call(lambda v=v: v.set_faults(at=v.faults.at + ((kind, now),)))
+        log(f"fault: vehicle {sid} {kind} from {now:.2f} s", flush=True)
+
+
 def write_states(swarm: SimSwarm, f) -> None:
     """One line of ground truth: every vehicle's true world ENU position, armed, mode."""
     def read():
@@ -173,10 +195,15 @@ def main(args: argparse.Namespace) -> int:
             urls = [f"udpin://{s.host}:{s.remote}" for s in specs]
             spawns = [s.spawn for s in specs]
             vehicles = swarm_vehicles(spawns, [s.sysid for s in specs], urls)
-            with open(args.config_out, "w") as f:
-                f.write(swarm_config_text(vehicles, arena_for(len(specs) - 1, spawns)))
+            out = Path(args.config_out)
+            tmp = out.with_name(out.name + ".part")  # whole or not at all for a reader
+            tmp.write_text(swarm_config_text(vehicles, arena_for(len(specs) - 1, spawns)))
+            tmp.replace(out)
             print(f"ground station configuration: {args.config_out}")
     print("running; Ctrl-C stops", flush=True)
+    if args.faults_from_stdin:
+        threading.Thread(target=read_faults, args=(swarm, sys.stdin), daemon=True,
+                         name="sitl-faults").start()
     stop = threading.Event()
     handlers = {sig: signal.signal(sig, lambda *_: stop.set())
                 for sig in (signal.SIGINT, signal.SIGTERM)}

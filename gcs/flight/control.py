@@ -1,8 +1,8 @@
 """The control tick: observe -> mission step -> dispatch -> one TickRecord.
 
 Observe: every capture vehicle's latest telemetry (world frame); a vehicle silent for
-`link_timeout`, disconnected, without a position, excluded or taken out by a fault is
-inactive, and the mission re-assigns the rest. The target comes from its `TargetSource`
+`link_timeout`, without a position, excluded or taken out by a fault is inactive, and the
+mission re-assigns the rest. The target comes from its `TargetSource`
 (its own link, or the mocap's filter); a target silent for `link_timeout` is unknown and
 the capture UAVs hover (search) until it is back. Step: the one mission step
 (`mission.step.Mission`, as the simulator and the evaluation run it). Dispatch (when the
@@ -40,8 +40,7 @@ class LinkTarget:
     def estimate(self, now: float) -> tuple[np.ndarray, np.ndarray, bool]:
         """(position, velocity, known): unknown once silent for `timeout`."""
         p = self.link.position
-        ok = (self.link.age(now) <= self.timeout and self.link.connected()
-              and bool(np.isfinite(p).all()))
+        ok = self.link.age(now) <= self.timeout and bool(np.isfinite(p).all())
         return p, self.link.velocity, ok
 
 
@@ -107,8 +106,9 @@ class Control:
         samples = [c.sample(now) for c in self.captures]
         pos = np.array([s.position for s in samples]).reshape(n, 3)
         vel = np.array([s.velocity for s in samples]).reshape(n, 3)
-        active = np.array([self.in_mission(s.name) and s.connected
-                           and s.age <= self.cfg.flight.link_timeout
+        # Silence is judged on the telemetry's age alone: MAVSDK's own "connected" flag
+        # flickers when its callback thread falls behind on a busy machine.
+        active = np.array([self.in_mission(s.name) and s.age <= self.cfg.flight.link_timeout
                            and bool(np.isfinite(s.position).all()) for s in samples], bool)
         oldest = max((s.age for s, a in zip(samples, active, strict=True) if a), default=0.0)
         pos = np.where(active[:, None], pos, np.nan_to_num(pos))

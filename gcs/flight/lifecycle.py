@@ -355,6 +355,9 @@ class Flight:
                 break
             await asyncio.sleep(0.2)
         await self._armable_mode()
+        if self.cfg.mocap is None:  # with mocap the height is the mocap's, exact
+            for v in self._flown():
+                v.zero_altitude()
         found = await self._failsafe_params()
         for check in self.preflight_checks:
             found += await check()
@@ -407,7 +410,7 @@ class Flight:
 
         async def one(v) -> None:
             await self._retry(v.arm)
-            self._home_d[v.name] = float(v.pos_ned[2])
+            self._home_d[v.name] = float(v.pos_ned[2])  # PX4 sets home where it arms
 
         results = await asyncio.gather(*(one(v) for v in flown), return_exceptions=True)
         bad = [(v, r) for v, r in zip(flown, results, strict=True) if isinstance(r, Exception)]
@@ -475,8 +478,9 @@ class Flight:
         bad = [r for r in results if isinstance(r, Exception)]
         if bad:
             raise FlightError("offboard refused: " + "; ".join(str(r) for r in bad))
-        self.machine.to(Mode.FLYING)
         self.event("operator", "offboard started")
+        if self.mode == Mode.OFFBOARD:  # not if the watchdog held meanwhile: it stays held
+            self.machine.to(Mode.FLYING)
 
     # -- the mission ----------------------------------------------------------------------------
 
@@ -620,7 +624,7 @@ class Flight:
             self.event("outcome", o.line(), quiet=True)
 
     def _silent(self, v) -> bool:
-        return v.age() > self.cfg.flight.link_timeout or not v.connected()
+        return v.age() > self.cfg.flight.link_timeout
 
     async def _end(self, v) -> None:
         timeout = self.cfg.flight.landing_timeout
@@ -709,7 +713,7 @@ class Flight:
 
     def _outcome(self, v) -> VehicleOutcome:
         notes = self._notes.get(v.name, [])
-        known = v.age() <= self.cfg.flight.link_timeout and v.connected()
+        known = v.age() <= self.cfg.flight.link_timeout
         return classify(v.name, known=known, armed=v.armed, in_air=v.in_air,
                         took_off=v.name in self._took_off, position=v.position,
                         what="; ".join(notes) or ("flew and landed" if v.name in self._took_off

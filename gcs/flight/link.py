@@ -78,6 +78,7 @@ class VehicleLink:
         self.origin = np.full(3, np.nan) if self._georef else np.array(cfg.origin, float)
         self.pos_ned = np.full(3, np.nan)
         self.vel_ned = np.zeros(3)
+        self.ground_d = 0.0  # local down of the ground it stood on (zero_altitude)
         self.t_pv = -math.inf  # monotonic arrival of the last position-velocity
         self.armed = False
         self.flight_mode = FlightMode.UNKNOWN
@@ -146,7 +147,18 @@ class VehicleLink:
 
     @property
     def position(self) -> np.ndarray:
-        return self.origin + ned_to_enu(self.pos_ned)
+        return self.origin + ned_to_enu(self.pos_ned - (0.0, 0.0, self.ground_d))
+
+    def zero_altitude(self) -> bool:
+        """On the ground before a flight: take the local height it reports there as the
+        ground's (its origin's height), as PX4 takes home. PX4's local origin sits up to
+        about a metre off the ground (the barometer drifts between boot and arming); this
+        keeps the world's z the height above the floor. Not for origin "home"."""
+        if (self._georef is not None or self.armed or self.in_air
+                or not np.isfinite(self.pos_ned[2])):
+            return False
+        self.ground_d = float(self.pos_ned[2])
+        return True
 
     @property
     def velocity(self) -> np.ndarray:
@@ -347,7 +359,7 @@ async def _connect(cfg: GcsConfig, groups: list, timeout: float):
             for url in dict.fromkeys(v.url for v in vehicles):
                 try:
                     m.add_any_connection_with_handle(url)
-                except Exception as e:  # noqa: BLE001 (MAVSDK raises its own types)
+                except mavsdk.MavsdkError as e:  # its ConnectionError: a bad URL, a port taken
                     raise LinkError(f"cannot open {url}: {e}") from None
         want = {v.system_id: (v, m) for vehicles, m in zip(groups, instances, strict=True)
                 for v in vehicles}

@@ -33,6 +33,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gcs.flight.link import CommandError
+
 __all__ = ["Mismatch", "ParamRule", "check_vehicles", "failsafe_rules"]
 
 LAND, HOLD, RETURN = 4, 5, 3  # COM_OBL_RC_ACT values
@@ -111,11 +113,17 @@ async def check_params(link, rules: list[ParamRule], write: bool = False, wrote=
     read back, and only what is still wrong (or failed to write) is returned; what was
     written is appended to `wrote` as (vehicle, name, old value, new value)."""
     out = []
+    silent = ""  # a vehicle that did not answer one request is not asked again
     for rule in rules:
+        if silent:
+            out.append(Mismatch(link.name, rule, None, silent, purpose))
+            continue
         try:
             value = await link.get_param(rule.name, rule.kind)
-        except Exception as e:  # noqa: BLE001 (CommandError: unknown, timeout)
+        except CommandError as e:  # unknown to this PX4, or no answer
             out.append(Mismatch(link.name, rule, None, str(e), purpose))
+            if e.result == "TIMEOUT":
+                silent = f"not asked: {link.name} did not answer {rule.name}"
             continue
         if rule.ok(value):
             continue
@@ -124,7 +132,7 @@ async def check_params(link, rules: list[ParamRule], write: bool = False, wrote=
             try:
                 await link.set_param(rule.name, rule.kind, rule.fixed(value))
                 value = await link.get_param(rule.name, rule.kind)
-            except Exception as e:  # noqa: BLE001
+            except CommandError as e:
                 out.append(Mismatch(link.name, rule, value, f"write failed: {e}", purpose))
                 continue
             if wrote is not None:
@@ -154,9 +162,9 @@ def failsafe_rules(home, fence_lo, fence_hi) -> list[ParamRule]:
     geofence fence_lo..fence_hi."""
     home = np.asarray(home, float)
     ceiling = float(fence_hi[2] - home[2]) - CEILING_MARGIN
-    corners = np.array([[x, y] for x in (fence_lo[0], fence_hi[0])
-                        for y in (fence_lo[1], fence_hi[1])])
-    reach = float(np.max(np.linalg.norm(corners - home[:2], axis=1)))
+    # Home is wherever it arms next, anywhere in the fence: PX4's fence must hold the
+    # whole of ours seen from any point of it, its horizontal diagonal.
+    reach = float(np.hypot(fence_hi[0] - fence_lo[0], fence_hi[1] - fence_lo[1]))
     falls = "motors off in the air: it falls"
     return [
         ParamRule("COM_OBL_RC_ACT", "int", "oneof", LAND, allowed=(RETURN, LAND, HOLD),
@@ -175,8 +183,8 @@ def failsafe_rules(home, fence_lo, fence_hi) -> list[ParamRule]:
         ParamRule("GF_ACTION", "int", "oneof", GF_LAND, allowed=(1, 2, 3, GF_LAND),
                   why=f"PX4's geofence breach: 4 {falls}; 5 lands"),
         ParamRule("GF_MAX_HOR_DIST", "float", "min", round(reach + GF_MARGIN, 1),
-                  why=f"PX4's geofence around ours: our fence reaches {reach:.1f} m from "
-                      "home"),
+                  why=f"PX4's geofence around ours, from wherever it arms: our fence's "
+                      f"diagonal is {reach:.1f} m"),
         ParamRule("GF_MAX_VER_DIST", "float", "min",
                   round(max(ceiling + CEILING_MARGIN + GF_MARGIN, 1.0), 1),
                   why="PX4's geofence around ours, above home"),

@@ -76,5 +76,5 @@ class Watchdog:
                     tries[v.name] = now
                     try:
                         v.hold_now()
-                    except Exception as e:  # noqa: BLE001 (keep holding the others)
+                    except RuntimeError as e:  # a link closing under it: hold the others
                         self._on_error(v.name, e)
