@@ -23,6 +23,7 @@ of a class's fields, which the README carries.
 from __future__ import annotations
 
 import collections
+import collections.abc
 import dataclasses
 import math
 import numbers
@@ -174,8 +175,9 @@ def _matches(tp: Any, v: Any, spec: Spec) -> bool:
             return isinstance(v, tuple | list) and all(_matches(args[0], x, Spec()) for x in v)
         return (isinstance(v, tuple | list) and len(v) == len(args)
                 and all(_matches(a, x, Spec()) for a, x in zip(args, v, strict=True)))
-    if is_dataclass(tp):
-        return isinstance(v, tp)
+    origin = typing.get_origin(tp)
+    if origin is not None:  # Mapping[str, float], dict[...]: the container's type
+        return isinstance(v, origin)
     return isinstance(v, tp)
 
 

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import math
 import random
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+
+from mission.declare import Settings, setting
 
 __all__ = ["KINDS", "Faults", "LinkGate", "parse_fault"]
 
@@ -20,7 +22,7 @@ BATTERY_FAULT_DRAIN = 10.0  # %/s of a battery fault: PX4's low level (15 %) in 
 
 
 @dataclass(frozen=True)
-class Faults:
+class Faults(Settings):
     """Per-vehicle faults (times in seconds since the swarm started).
 
     loss: probability that a datagram is dropped, each direction independently.
@@ -38,44 +40,26 @@ class Faults:
     from t on, as if set (`swarmcap sitl --fault SYSID:KIND@T`).
     """
 
-    loss: float = 0.0
-    latency: float = 0.0
-    cut_at: float | None = None
-    restore_at: float | None = None
-    cut: bool = False
-    mute: bool = False
-    deaf_commands: bool = False
-    battery_drain: float = 0.0
-    weak: bool = False
-    at: tuple[tuple[str, float], ...] = ()
+    loss: float = setting(0.0, ge=0.0, le=1.0, doc="datagram loss probability, each way")
+    latency: float = setting(0.0, unit="s", ge=0.0, le=10.0, doc="added to every datagram")
+    cut_at: float | None = setting(None, unit="s", ge=0.0, doc="the link dies then")
+    restore_at: float | None = setting(None, unit="s", ge=0.0, doc="and comes back then")
+    cut: bool = setting(False, doc="the link is dead now")
+    mute: bool = setting(False, doc="sends nothing, still obeys")
+    deaf_commands: bool = setting(False, doc="ignores commands, flies setpoints")
+    battery_drain: float = setting(0.0, unit="%/s", ge=0.0, le=100.0,
+                                   doc="battery used per second while armed")
+    weak: bool = setting(False, doc="cannot climb above WEAK_HEIGHT")
+    at: tuple[tuple[str, float], ...] = setting((), doc="scheduled faults (kind, t)")
 
-    def __post_init__(self) -> None:
-        def num(name, lo, hi, optional=False):
-            v = getattr(self, name)
-            if optional and v is None:
-                return
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and not math.isnan(v)
-            if not ok or not lo <= v <= hi:
-                opt = " or None" if optional else ""
-                raise ValueError(f"Faults.{name} = {v!r}: must be in [{lo}, {hi}]{opt}")
-
-        num("loss", 0.0, 1.0)
-        num("latency", 0.0, 10.0)
-        num("cut_at", 0.0, math.inf, optional=True)
-        num("restore_at", 0.0, math.inf, optional=True)
-        num("battery_drain", 0.0, 100.0)
-        for f in fields(self):
-            if f.type == "bool" and not isinstance(getattr(self, f.name), bool):
-                raise ValueError(f"Faults.{f.name} = {getattr(self, f.name)!r}: must be a bool")
+    def rules(self):
         for kind, t in self.at:
-            if kind not in KINDS or not (isinstance(t, int | float) and 0 <= t < math.inf):
-                raise ValueError(f"Faults.at: ({kind!r}, {t!r}): kind must be one of "
-                                 f"{', '.join(KINDS)}, time >= 0 s")
-        if self.restore_at is not None and self.cut_at is None:
-            raise ValueError("Faults.restore_at needs cut_at (use cut=False to restore now)")
-        if self.restore_at is not None and self.restore_at <= self.cut_at:
-            raise ValueError(f"Faults.restore_at = {self.restore_at}: must be after "
-                             f"cut_at = {self.cut_at}")
+            yield ("at", kind in KINDS and isinstance(t, int | float) and 0 <= t < math.inf,
+                   f"({kind!r}, {t!r}): kind must be one of {', '.join(KINDS)}, time >= 0 s")
+        yield ("restore_at", self.restore_at is None or self.cut_at is not None,
+               "needs cut_at (use cut=False to restore now)")
+        yield ("restore_at", self.restore_at is None or self.cut_at is None
+               or self.restore_at > self.cut_at, f"must be after cut_at = {self.cut_at}")
 
     def on(self, kind: str, t: float) -> bool:
         """Whether fault `kind` (KINDS) is on at time t, set or scheduled."""

@@ -9,12 +9,12 @@ base + 40 + i), so tests can run swarms side by side.
 from __future__ import annotations
 
 import ipaddress
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mav
 
+from mission.declare import Settings, setting
 from mission.vehicle import VehicleParams
 from sitl.faults import Faults
 from sitl.params import ParamStore
@@ -32,7 +32,7 @@ def offboard_port(instance: int, base: int = PX4_BASE_PORT) -> int:
 
 
 @dataclass(frozen=True)
-class VehicleSpec:
+class VehicleSpec(Settings):
     """One simulated PX4 (all fields optional).
 
     instance: PX4 instance number; system id and default ports derive from it.
@@ -56,67 +56,46 @@ class VehicleSpec:
     true height plus this; vision-mode vehicles take their height from vision instead.
     """
 
-    instance: int = 0
-    spawn: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    system_id: int | None = None
-    base_port: int = PX4_BASE_PORT
-    remote_port: int | None = None
-    local_port: int | None = None
-    host: str = "127.0.0.1"
-    bind: str = "127.0.0.1"
-    yaw_deg: float = 0.0
-    boot_time: float = 1.0
-    physics_rate: float = 100.0
-    rates: Mapping[str, float] = field(default_factory=dict)
-    params: Mapping[str, float] = field(default_factory=dict)
+    instance: int = setting(0, ge=0, le=254, doc="PX4 instance number")
+    spawn: tuple[float, float, float] = setting((0.0, 0.0, 0.0), unit="m",
+                                                doc="world ENU at boot")
+    system_id: int | None = setting(None, ge=1, le=254, doc="default instance + 1")
+    base_port: int = setting(PX4_BASE_PORT, ge=1024, le=65535 - 300,
+                             doc="offboard port of instance 0")
+    remote_port: int | None = setting(None, ge=1, le=65535, doc="the ground station's port")
+    local_port: int | None = setting(None, ge=0, le=65535, doc="its own port, 0: any")
+    host: str = setting("127.0.0.1", doc="the ground station's address")
+    bind: str = setting("127.0.0.1", doc="the address it binds")
+    yaw_deg: float = setting(0.0, unit="deg", doc="initial heading")
+    boot_time: float = setting(1.0, unit="s", ge=0.0, le=120.0, doc="until ready to arm")
+    physics_rate: float = setting(100.0, unit="Hz", ge=20.0, le=1000.0,
+                                  doc="its fixed-step loop")
+    rates: Mapping[str, float] = setting(factory=dict, doc="stream rates, Hz")
+    params: Mapping[str, float] = setting(factory=dict, doc="PX4 parameter overrides")
     faults: Faults = field(default_factory=Faults)
     model: VehicleParams = field(default_factory=VehicleParams)
-    first_mode_ack: int | None = mav.MAV_RESULT_ACCEPTED
-    seed: int | None = None
-    alt_bias: float = 0.0
+    first_mode_ack: int | None = setting(mav.MAV_RESULT_ACCEPTED,
+                                         doc="the immediate ack of a mode change")
+    seed: int | None = setting(None, doc="of the packet loss")
+    alt_bias: float = setting(0.0, unit="m", ge=-5.0, le=5.0, doc="height estimate error")
 
-    def __post_init__(self) -> None:
-        def bad(name, why):
-            raise ValueError(f"VehicleSpec.{name} = {getattr(self, name)!r}: {why}")
-
-        if not isinstance(self.instance, int) or not 0 <= self.instance <= 254:
-            bad("instance", "must be an integer in [0, 254]")
-        if (len(self.spawn) != 3
-                or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in self.spawn)):
-            bad("spawn", "must be 3 finite numbers (world ENU, m)")
-        if self.system_id is not None and not (isinstance(self.system_id, int)
-                                               and 1 <= self.system_id <= 254):
-            bad("system_id", "must be an integer in [1, 254] or None")
-        if not isinstance(self.base_port, int) or not 1024 <= self.base_port <= 65535 - 300:
-            bad("base_port", "must be an integer in [1024, 65235]")
-        if self.remote_port is not None and not (isinstance(self.remote_port, int)
-                                                 and 1 <= self.remote_port <= 65535):
-            bad("remote_port", "must be an integer in [1, 65535] or None")
-        if self.local_port is not None and not (isinstance(self.local_port, int)
-                                                and 0 <= self.local_port <= 65535):
-            bad("local_port", "must be an integer in [0, 65535] or None")
+    def rules(self):
         for name in ("host", "bind"):
             try:
                 ipaddress.ip_address(getattr(self, name))
+                ok = True
             except ValueError:
-                bad(name, "must be an IP address")
-        if not (isinstance(self.alt_bias, int | float) and abs(self.alt_bias) <= 5.0):
-            bad("alt_bias", "must be a number in [-5, 5] m")
-        if not 0.0 <= self.boot_time <= 120.0:
-            bad("boot_time", "must be in [0, 120] s")
-        if not 20.0 <= self.physics_rate <= 1000.0:
-            bad("physics_rate", "must be in [20, 1000] Hz")
+                ok = False
+            yield name, ok, "must be an IP address"
         for name, hz in self.rates.items():
-            if name not in STREAMS:
-                bad("rates", f"unknown message {name!r}: known are {', '.join(STREAMS)}")
-            if not isinstance(hz, (int, float)) or not 0.0 <= hz <= 1000.0:
-                bad("rates", f"{name} rate must be in [0, 1000] Hz")
+            yield "rates", name in STREAMS, (f"unknown message {name!r}: known are "
+                                             f"{', '.join(STREAMS)}")
+            yield ("rates", isinstance(hz, int | float) and 0.0 <= hz <= 1000.0,
+                   f"{name} rate must be in [0, 1000] Hz")
         ParamStore(self.params)  # raises ValueError naming the bad parameter
-        if not isinstance(self.faults, Faults):
-            bad("faults", "must be a sitl.faults.Faults")
-        if self.first_mode_ack not in (None, mav.MAV_RESULT_ACCEPTED,
-                                       mav.MAV_RESULT_IN_PROGRESS):
-            bad("first_mode_ack", "must be MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS or None")
+        yield ("first_mode_ack", self.first_mode_ack in (None, mav.MAV_RESULT_ACCEPTED,
+                                                         mav.MAV_RESULT_IN_PROGRESS),
+               "must be MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS or None")
 
     @property
     def sysid(self) -> int:

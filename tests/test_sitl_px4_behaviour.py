@@ -121,7 +121,7 @@ def test_faults_parse_and_schedule():
     assert f.drain(1.0) == 0.0 and f.drain(3.0) > 0
     cut = Faults(at=(("cut", 1.0),))
     assert not cut.link_dead(0.5) and cut.link_dead(1.5)
-    with pytest.raises(ValueError, match="Faults.at"):
+    with pytest.raises(ValueError, match="at = "):
         Faults(at=(("melt", 1.0),))
 
 
