@@ -47,7 +47,7 @@ class Sim:
             [str(SWARMCAP), "sim", "--duration", "300", "--port", str(free_port()), *args],
             stdout=self.log.open("w"), stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             cwd=tmp)  # its recording goes to tmp/recordings/
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 120  # numba compiles first when mission/ changed
         while time.monotonic() < deadline:
             m = re.search(r"web view: open (http://\S+)", self.log.read_text())
             if m:
@@ -95,7 +95,10 @@ def _modes(page) -> dict[str, str]:
 def test_live_view_in_browser(tmp_path, browser):
     sim = Sim(tmp_path)
     try:
+        # the printed address carries the view's secret (web/gate.py)
+        assert re.fullmatch(r"http://127\.0\.0\.1:\d+/\?token=[\w-]{32,}", sim.url), sim.url
         page = browser.new_page(viewport={"width": 1400, "height": 850})
+        page.set_default_timeout(60_000)  # software WebGL on a loaded machine is slow
         page.goto(sim.url)
         page.locator("canvas").first.wait_for(state="visible", timeout=20_000)
         # every vehicle has its row
@@ -128,6 +131,27 @@ def test_live_view_in_browser(tmp_path, browser):
         box.press("Enter")
         _wait_for(page, lambda: page.locator(".param-error").count() > 0, 10, "param error")
         assert "r_x" in page.locator(".param-error").inner_text()
+        # a valid one is applied
+        box = page.get_by_label("k1", exact=True)
+        box.fill("1.25")
+        box.press("Enter")
+        _wait_for(page, lambda: page.locator(".param-ok").count() > 0, 10, "param applied")
+        assert "k1 = 1.25" in page.locator(".param-ok").inner_text()
+        # a reload without the token keeps the controls (the cookie); another browser
+        # on the bare address gets the scene and the panels, read-only
+        page.goto(sim.url.split("?")[0])
+        page.get_by_role("button", name="hold all").wait_for(timeout=20_000)
+        other = browser.new_context().new_page()
+        other.goto(sim.url.split("?")[0])
+        other.get_by_text("Read-only view").wait_for(timeout=20_000)
+        _wait_for(other, lambda: other.locator("tr[data-vehicle]").count() == 5, 20, "rows")
+        assert other.get_by_role("button", name="hold all").count() == 0
+        assert other.get_by_label("k1", exact=True).count() == 0
+        # kill all, behind its confirmation
+        page.get_by_role("button", name="kill all").click()
+        page.get_by_role("button", name="KILL ALL: confirm").click()
+        _wait_for(page, lambda: "operator: KILL ALL" in sim.log.read_text(), 20, "KILL ALL")
+        assert sim.proc.wait(40) is not None and "Traceback" not in sim.log.read_text()
         out = os.environ.get("SWARMCAP_SCREENSHOT_DIR")
         if out:
             shutil.copy(shot, Path(out) / shot.name)
@@ -138,7 +162,8 @@ def test_live_view_in_browser(tmp_path, browser):
 def test_remote_bind_disables_controls(tmp_path, browser):
     sim = Sim(tmp_path, "--host", "0.0.0.0", "--pursuers", "1")
     try:
-        assert sim.url.startswith("http://127.0.0.1:")
+        assert sim.url.startswith("http://127.0.0.1:") and "?token=" in sim.url
+        assert "controls disabled" in sim.log.read_text()
         page = browser.new_page()
         page.goto(sim.url)
         page.locator("canvas").first.wait_for(state="visible", timeout=20_000)
@@ -156,7 +181,8 @@ def test_replay_in_browser(tmp_path, browser, recorded_flight):
     """`swarmcap replay`: the live view's scene and panel with a timeline."""
     log = tmp_path / "replay.log"
     proc = subprocess.Popen([str(SWARMCAP), "replay", str(recorded_flight[0]), "--port",
-                             str(free_port()), "--duration", "120"], stdout=log.open("w"),
+                             str(free_port()), "--duration", "120", "--speed", "0.5"],
+                            stdout=log.open("w"),
                             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 30
@@ -166,7 +192,9 @@ def test_replay_in_browser(tmp_path, browser, recorded_flight):
             url = m.group(1) if m else None
             time.sleep(0.2)
         assert url, log.read_text()
+        assert "?token=" in url
         page = browser.new_page(viewport={"width": 1400, "height": 850})
+        page.set_default_timeout(60_000)
         page.goto(url)
         page.locator("canvas").first.wait_for(state="visible", timeout=20_000)
         _wait_for(page, lambda: page.locator("tr[data-vehicle]").count() == 4, 20, "rows")

@@ -10,9 +10,17 @@ what changed is sent (vehicle poses, trails, the ring's centre and points; the p
 its text changed; the plot at 2 Hz). With a `timeline` (gcs.log.replay.Replay) the
 controls are replaced by play / pause, speed and a time slider.
 
+Who may command (web.gate): the scene and the read-only panels (mission, vehicles,
+status, plot) are shared, in `server.gui`; the controls, the parameters, the kill
+confirmation and the replay's timeline are built per client, in `client.gui`, and only for
+a browser that opened the printed address (its token); every message a client sends is
+checked by the gate, and what it drops is counted and reported, at most every
+DROP_REPORT_PERIOD s, to `on_drop(text)` (default: the flight's `event("safety", text)`).
+Bound to anything but the loopback address the controls are disabled unless
+`allow_remote_control` (and then still only for the token's holder).
+
 viser runs the GUI callbacks on its own threads: operator commands go to the flight's
-event loop with `asyncio.run_coroutine_threadsafe`. Bound to anything but the loopback
-address the controls are disabled unless `allow_remote_control`.
+event loop with `asyncio.run_coroutine_threadsafe`.
 
 Long because the scene, the panel and the controls are one page; each part is a method.
 """
@@ -21,27 +29,53 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import dataclasses
 import html
 import math
+import sys
+import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import viser
 
 from mission import scene
 from mission.capture import PHASE_NAMES
+from web import gate as vg
 from web.messages import EDITABLE, ViewSetup
 
-__all__ = ["LiveView", "SPEEDS"]
+__all__ = ["DROP_REPORT_PERIOD", "LiveView", "SPEEDS"]
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 COMMANDS = (("start", "start"), ("hold all", "hold_all"), ("resume", "resume"),
             ("land all", "land_all"), ("return all", "return_all"))
 SPEEDS = ("0.25", "0.5", "1", "2", "4", "8")
+DROP_REPORT_PERIOD = 2.0  # s between two reports of dropped messages
+# the panel's folders, top to bottom (per-client folders take their place by order)
+ORDER = {"Mission": 1, "Vehicles": 2, "Controls": 3, "Timeline": 3, "Status": 4,
+         "Parameters": 5, "Distance to target": 6}
+READ_ONLY = ("**Read-only view**: open the address the ground station printed (it carries "
+             "the view's token) to get the {what}.")
 
 
 def _hex(c) -> str:
     return "#" + "".join(f"{int(x):02x}" for x in c)
+
+
+@dataclasses.dataclass
+class _ClientPanel:
+    """The controls of one authorised client (client.gui handles)."""
+
+    session: vg.Session
+    client: Any
+    buttons: list = dataclasses.field(default_factory=list)
+    inputs: dict = dataclasses.field(default_factory=dict)  # EDITABLE name -> number input
+    param_h: Any = None
+    play_h: Any = None
+    speed_h: Any = None
+    slider_h: Any = None
 
 
 class LiveView:
@@ -49,14 +83,21 @@ class LiveView:
                  host: str = "127.0.0.1", port: int = 8080,
                  allow_remote_control: bool = False, token: str | None = None,
                  rate: float = 10.0, trail_seconds: float = 5.0,
-                 plot_seconds: float = 60.0) -> None:
+                 plot_seconds: float = 60.0,
+                 on_drop: Callable[[str], None] | None = None) -> None:
         self.setup = setup
         self.control = control
         self.timeline = timeline
         self.host, self.port = host, port
-        self.token = token
-        self.controls_enabled = control is not None and (host in LOOPBACK
+        self.gate = vg.ViewGate(host, token)
+        self.token = self.gate.token
+        self.remote = host not in LOOPBACK
+        self.controls_enabled = control is not None and (not self.remote
                                                          or allow_remote_control)
+        if on_drop is None and callable(getattr(control, "event", None)):
+            def on_drop(text: str) -> None:
+                control.event("safety", text)
+        self.on_drop = on_drop
         self.rate = rate
         self.server: viser.ViserServer | None = None
         self.loop: asyncio.AbstractEventLoop | None = None
@@ -78,9 +119,12 @@ class LiveView:
         self._html: dict[str, str] = {}
         self._ring: tuple[float, float] | None = None
         self._note = ""
-        self._param_msg = ""
         self.trail_seconds, self.plot_seconds = trail_seconds, plot_seconds
-        self._slider_value: float | None = None
+        self._pipeline = dict(setup.pipeline)  # the values applied (the inputs' values)
+        self._clients: dict[int, _ClientPanel] = {}  # client id -> its controls
+        self._clients_lock = threading.Lock()
+        self._reported = (collections.Counter(), collections.Counter())
+        self._last_report = -math.inf
 
     # -- what the flight tells it ------------------------------------------------------------
 
@@ -98,17 +142,32 @@ class LiveView:
 
     @property
     def url(self) -> str:
-        host = "127.0.0.1" if self.host in ("0.0.0.0", "::", "") else self.host
-        return f"http://{host}:{self.server.get_port() if self.server else self.port}"
+        """The address to open (with the token)."""
+        if self.gate.port is None:
+            self.gate.port = self.port
+        return self.gate.url()
+
+    @property
+    def note(self) -> str:
+        """What the line that prints the address adds to it (who may command)."""
+        if self.control is None:
+            return ""
+        if not self.controls_enabled:
+            return " (controls disabled: --allow-remote-control)"
+        if self.remote:
+            return (f" (remote control allowed on {self.host}: only for a browser that "
+                    "opened this address, with its token)")
+        return ""
 
     def start(self) -> str:
         """Serve the page and start redrawing (call from inside the flight's event loop);
-        returns the address to open."""
+        returns the address to open, with the token."""
         self.loop = asyncio.get_running_loop()
-        self.server = viser.ViserServer(host=self.host, port=self.port, label="swarmcap",
-                                        verbose=False)
+        self.gate.on_client_connect(self._on_client)
+        self.server = self.gate.start_server(port=self.port, label="swarmcap", verbose=False)
         self._build_scene()
         self._build_panel()
+        self.server.on_client_disconnect(self._on_client_gone)
         self._task = self.loop.create_task(self._run(), name="swarmcap-view")
         return self.url
 
@@ -120,6 +179,7 @@ class LiveView:
                 self.update()
             except Exception as e:  # noqa: BLE001 (the view must never stop the flight)
                 self._note = f"view error: {e}"
+            self._report_drops()
             nxt += period
             now = time.monotonic()
             if nxt < now:
@@ -144,20 +204,58 @@ class LiveView:
             self._task.cancel()
             self._task = None
         if self.server is not None:
-            self.server.stop()
+            self.gate.stop_server(self.server)
             self.server = None
+        self._report_drops(final=True)
 
     def stats(self) -> dict[str, float]:
         u = np.array(self.update_ms or [0.0])
+        dropped, refused = self.gate.counts()
         return {"view_updates": len(self.update_ms), "view_update_p50_ms": float(np.median(u)),
                 "view_update_p99_ms": float(np.percentile(u, 99)),
-                "view_update_max_ms": float(u.max())}
+                "view_update_max_ms": float(u.max()), "view_dropped": dropped,
+                "view_refused": refused}
+
+    def _report_drops(self, final: bool = False) -> None:
+        """Report the messages the gate dropped (and the requests it refused) since the
+        last report: at most every DROP_REPORT_PERIOD s, and whatever is left at the end."""
+        now = time.monotonic()
+        if not final and now - self._last_report < DROP_REPORT_PERIOD:
+            return
+        with self.gate._lock:
+            dropped, refused = self.gate.dropped.copy(), self.gate.refused.copy()
+        new_d, new_r = dropped - self._reported[0], refused - self._reported[1]
+        if not new_d and not new_r:
+            return
+        self._reported, self._last_report = (dropped, refused), now
+
+        def part(c: collections.Counter, what: str) -> str:
+            n = sum(c.values())
+            why = ", ".join(f"{k} {v}" for k, v in c.most_common())
+            return f"{what} {n} ({why})"
+
+        parts = [part(new_d, "dropped messages:")] if new_d else []
+        parts += [part(new_r, "refused requests:")] if new_r else []
+        text = (f"web view: {'; '.join(parts)}; {sum(dropped.values())} dropped and "
+                f"{sum(refused.values())} refused so far")
+        try:
+            if self.on_drop is not None:
+                self.on_drop(text)
+            else:
+                print(text, file=sys.stderr, flush=True)
+        except Exception:  # noqa: BLE001 (the flight may be closing)
+            pass
 
     # -- scene -----------------------------------------------------------------------------
 
     def _build_scene(self) -> None:
         sc = self.server.scene
         sc.set_up_direction("+z")
+        # light enough for a laptop without a GPU (software WebGL): the environment map's
+        # prefiltering froze such a page for 5-20 s after it loaded, and shadows tripled
+        # the cost of every frame
+        sc.configure_environment_map(None)
+        sc.configure_default_lights(enabled=True, cast_shadow=False)
         lo = np.asarray(self.setup.geofence_lo, float)
         hi = np.asarray(self.setup.geofence_hi, float)
         size = hi - lo
@@ -203,20 +301,20 @@ class LiveView:
                              thickness=2.0, thickness_units="screen")
         self._ring = (r_l, r_x)
 
-    # -- panel -----------------------------------------------------------------------------
+    # -- panel: shared, read-only ----------------------------------------------------------
 
     def _build_panel(self) -> None:
         gui = self.server.gui
         gui.configure_theme(control_width="large")
-        with gui.add_folder("Mission"):
+        with gui.add_folder("Mission", order=ORDER["Mission"]):
             self._mission_h = gui.add_html("")
-        with gui.add_folder("Vehicles"):
+        with gui.add_folder("Vehicles", order=ORDER["Vehicles"]):
             self._vehicles_h = gui.add_html("")
-        if self.timeline is not None:
-            self._build_timeline(gui)
-        elif self.control is not None:
-            self._build_controls(gui)
-        with gui.add_folder("Distance to target"):
+        with gui.add_folder("Status", order=ORDER["Status"]):
+            if self.timeline is not None:
+                self._time_h = gui.add_html("")
+            self._status_h = gui.add_html("")
+        with gui.add_folder("Distance to target", order=ORDER["Distance to target"]):
             n = len(self.setup.captures)
             palette = ("#1e8cff", "#ff8c00", "#9b30ff", "#00a0a0", "#c04040", "#808000")
             series = [{"label": "t (s)"}]
@@ -230,107 +328,165 @@ class LiveView:
                 bands=({"series": (n + 2, n + 1), "fill": "rgba(20,180,60,0.15)"},),
                 scales={"x": {"time": False}}, aspect=1.4)
 
-    def _build_timeline(self, gui) -> None:
+    # -- panel: per client -----------------------------------------------------------------
+
+    def _on_client(self, client, session: vg.Session | None) -> None:
+        """A client connected (viser's event loop): its controls, if it holds the token."""
+        if self.timeline is None and self.control is None:
+            return
+        folder = "Timeline" if self.timeline is not None else "Controls"
+        gui = client.gui
+        if session is None or not session.authorised:
+            with gui.add_folder(folder, order=ORDER[folder]):
+                gui.add_markdown(READ_ONLY.format(
+                    what="timeline" if self.timeline is not None else "controls"))
+            return
+        panel = _ClientPanel(session, client)
+        if self.timeline is not None:
+            self._build_timeline(gui, panel)
+        else:
+            self._build_controls(gui, panel)
+        with self._clients_lock:
+            self._clients[client.client_id] = panel
+
+    def _on_client_gone(self, client) -> None:
+        with self._clients_lock:
+            self._clients.pop(client.client_id, None)
+
+    def _panels(self) -> list[_ClientPanel]:
+        with self._clients_lock:
+            return list(self._clients.values())
+
+    def _may(self, event, timeline: bool = False) -> bool:
+        """Defence in depth, in every callback: the gate let the message through, and it
+        comes from an authorised client (a value the server set has no client)."""
+        return ((timeline or self.controls_enabled) and event.client_id is not None
+                and self.gate.authorised(event.client_id))
+
+    def _build_timeline(self, gui, panel: _ClientPanel) -> None:
         """Replay: play / pause, speed and a time slider where the live view has controls."""
-        r = self.timeline
-        with gui.add_folder("Timeline"):
-            self._play_h = gui.add_button("pause" if r.playing else "play")
-            self._play_h.on_click(lambda _e: self._toggle_play())
-            self._speed_h = gui.add_dropdown("speed", SPEEDS, initial_value=_speed_str(r.speed))
-            self._speed_h.on_update(lambda _e: setattr(r, "speed", float(self._speed_h.value)))
+        r, allow = self.timeline, self.gate.allow
+        with gui.add_folder("Timeline", order=ORDER["Timeline"]):
+            panel.play_h = allow(panel.session, gui.add_button("pause" if r.playing else "play"),
+                                 vg.button)
+            panel.play_h.on_click(lambda e: self._may(e, True) and self._toggle_play())
+            panel.speed_h = allow(panel.session, gui.add_dropdown(
+                "speed", SPEEDS, initial_value=_speed_str(r.speed)), vg.choice(SPEEDS))
+            panel.speed_h.on_update(lambda e: self._may(e, True) and self._set_speed(e))
             step = max(r.dt, round(r.duration / 2000, 2))
-            self._slider_h = gui.add_slider("t (s)", min=round(r.t0, 2), max=round(r.t1, 2),
-                                            step=step, initial_value=round(r.t0, 2))
-            self._slider_h.on_update(lambda _e: self._scrub())
-            self._time_h = gui.add_html("")
-        self._status_h = gui.add_html("")
+            lo, hi = round(r.t0, 2), round(r.t1, 2)
+            panel.slider_h = allow(panel.session, gui.add_slider(
+                "t (s)", min=lo, max=hi, step=step, initial_value=min(max(
+                    round(r.cursor, 2), lo), hi)), vg.number(lo - step, hi + step))
+            panel.slider_h.on_update(lambda e: self._may(e, True) and self._scrub(e))
 
     def _toggle_play(self) -> None:
         r = self.timeline
         if not r.playing and r.cursor >= r.t1:
             r.seek(r.t0)
         r.playing = not r.playing
-        self._play_h.label = "pause" if r.playing else "play"
 
-    def _scrub(self) -> None:
-        value = float(self._slider_h.value)
-        if self._slider_value is not None and abs(value - self._slider_value) < 1e-9:
-            return  # our own update of the slider, not the user's
+    def _set_speed(self, event) -> None:
+        self.timeline.speed = float(event.target.value)
+
+    def _scrub(self, event) -> None:
+        value = float(event.target.value)
         self.loop.call_soon_threadsafe(self.timeline.seek, value)  # where the redraw runs
 
     def _update_timeline(self) -> None:
         r = self.timeline
         value = round(r.cursor, 2)
-        if self._slider_value is None or abs(value - self._slider_value) >= 0.005:
-            self._slider_value = value
-            self._slider_h.value = value
         label = "pause" if r.playing else "play"
-        if self._play_h.label != label:
-            self._play_h.label = label
+        speed = _speed_str(r.speed)
+        for p in self._panels():  # a value the server sets reaches the callbacks without a
+            if abs(p.slider_h.value - value) >= 0.005:  # client: _may() ignores it
+                p.slider_h.value = value
+            if p.play_h.label != label:
+                p.play_h.label = label
+            if p.speed_h.value != speed:
+                p.speed_h.value = speed
         self._set_html("time", self._time_h,
                        f'<p class="replay-time">t = {r.cursor:.2f} s of {r.t1:.2f} s '
                        f"&middot; x{r.speed:g} &middot; "
                        f'{"playing" if r.playing else "paused"}</p>')
 
-    def _build_controls(self, gui) -> None:
-        with gui.add_folder("Controls"):
+    def _build_controls(self, gui, panel: _ClientPanel) -> None:
+        disabled = not self.controls_enabled
+        allow = self.gate.allow
+        with gui.add_folder("Controls", order=ORDER["Controls"]):
             if self.controls_enabled:
                 gui.add_markdown("*start*: take-off once the pre-flight checks pass (`swarmcap "
                                  "sim` starts by itself); *resume*: offboard again after a hold.")
             else:
                 gui.add_markdown(f"**Controls disabled**: the view is bound to `{self.host}`; "
                                  "restart with `--allow-remote-control` to allow them.")
-            self._buttons = []
             for label, method in COMMANDS:
-                b = gui.add_button(label, disabled=not self.controls_enabled)
-                b.on_click(lambda _e, m=method, lab=label: self._command(m, lab))
-                self._buttons.append(b)
-            kill = gui.add_button("kill all", color="red", disabled=not self.controls_enabled)
-            kill.on_click(self._ask_kill)
-            self._buttons.append(kill)
-            self._status_h = gui.add_html("")
-        with gui.add_folder("Parameters"):
-            self._inputs = {}
+                b = allow(panel.session, gui.add_button(label, disabled=disabled), vg.button)
+                b.on_click(lambda e, m=method, lab=label: self._command(e, m, lab))
+                panel.buttons.append(b)
+            kill = allow(panel.session, gui.add_button("kill all", color="red",
+                                                       disabled=disabled), vg.button)
+            kill.on_click(lambda e: self._ask_kill(e, panel))
+            panel.buttons.append(kill)
+        with gui.add_folder("Parameters", order=ORDER["Parameters"]):
             for name in EDITABLE:
-                h = gui.add_number(name, float(self.setup.pipeline.get(name, 0.0)), step=0.05,
-                                   disabled=not self.controls_enabled)
-                h.on_update(lambda _e, k=name, h=h: self._param(k, h))
-                self._inputs[name] = h
-            self._param_h = gui.add_html("")
+                h = allow(panel.session, gui.add_number(
+                    name, float(self._pipeline.get(name, 0.0)), step=0.05, disabled=disabled),
+                    vg.number())
+                h.on_update(lambda e, k=name: self._param(e, k, panel))
+                panel.inputs[name] = h
+            panel.param_h = gui.add_html("")
 
     def _set_html(self, key: str, handle, content: str) -> None:
         if self._html.get(key) != content:
             self._html[key] = content
             handle.content = content
 
-    def _command(self, method: str, label: str) -> None:
-        if not self.controls_enabled:
+    def _done(self, label: str) -> Callable:
+        def done(f) -> None:
+            error = "cancelled" if f.cancelled() else f.exception()
+            self._note = f"{label}: {error}" if error else f"done: {label}"
+        return done
+
+    def _command(self, event, method: str, label: str) -> None:
+        if not self._may(event):
             return
         fut = asyncio.run_coroutine_threadsafe(getattr(self.control, method)(), self.loop)
         self._note = f"sent: {label}"
-        fut.add_done_callback(lambda f: setattr(
-            self, "_note", f"{label}: {f.exception()}" if f.exception() else f"done: {label}"))
+        fut.add_done_callback(self._done(label))
 
-    def _ask_kill(self, event) -> None:
-        if not self.controls_enabled or event.client is None:
+    def _ask_kill(self, event, panel: _ClientPanel) -> None:
+        if not self._may(event) or event.client is None:
             return
-        with event.client.gui.add_modal("Kill all?") as modal:
-            event.client.gui.add_markdown("Motors stop on **every** vehicle and they **fall**.")
-            yes = event.client.gui.add_button("KILL ALL: confirm", color="red")
-            no = event.client.gui.add_button("cancel")
+        gui = event.client.gui
+        with gui.add_modal("Kill all?") as modal:
+            gui.add_markdown("Motors stop on **every** vehicle and they **fall**.")
+            yes = gui.add_button("KILL ALL: confirm", color="red")
+            no = gui.add_button("cancel")
+        # one-shot: a double click on confirm kills once
+        self.gate.allow(panel.session, yes, vg.button, one_shot=True)
+        self.gate.allow(panel.session, no, vg.button, one_shot=True)
 
-        def confirm(_e) -> None:
+        def close() -> None:
+            self.gate.forget(panel.session, yes, no)
             modal.close()
-            asyncio.run_coroutine_threadsafe(self.control.kill_all(confirm=True), self.loop)
+
+        def confirm(e) -> None:
+            close()
+            if not self._may(e):
+                return
+            fut = asyncio.run_coroutine_threadsafe(self.control.kill_all(confirm=True),
+                                                   self.loop)
             self._note = "sent: KILL ALL"
+            fut.add_done_callback(self._done("KILL ALL"))
 
         yes.on_click(confirm)
-        no.on_click(lambda _e: modal.close())
+        no.on_click(lambda _e: close())
 
-    def _param(self, name: str, handle) -> None:
-        if not self.controls_enabled:
+    def _param(self, event, name: str, panel: _ClientPanel) -> None:
+        if not self._may(event):
             return
-        value = float(handle.value)
+        value = float(event.target.value)
         fut = asyncio.run_coroutine_threadsafe(self.control.set_pipeline(name, value),
                                                self.loop)
         try:
@@ -338,11 +494,18 @@ class LiveView:
         except Exception as e:  # noqa: BLE001 (a timeout: the loop is busy or gone)
             error = f"not applied ({type(e).__name__})"
         if error:
-            self._param_msg = (f'<p style="color:#c00" class="param-error">refused: '
-                               f"{html.escape(str(error))}</p>")
+            msg = (f'<p style="color:#c00" class="param-error">refused: '
+                   f"{html.escape(str(error))}</p>")
         else:
-            self._param_msg = f'<p class="param-ok">{name} = {value:g}: applied</p>'
-        self._set_html("param", self._param_h, self._param_msg)
+            self._pipeline[name] = value
+            msg = f'<p class="param-ok">{name} = {value:g}: applied</p>'
+        panel.param_h.content = msg
+        # every client's input shows the value in force (client inputs do not sync)
+        current = float(self._pipeline.get(name, 0.0))
+        for p in self._panels():
+            h = p.inputs.get(name)
+            if h is not None and h.value != current:
+                h.value = current
 
     # -- one redraw ------------------------------------------------------------------------
 
@@ -464,10 +627,9 @@ class LiveView:
         events = (self.timeline.events_until() if self.timeline is not None
                   else list(self._events))
         last = "<br>".join(html.escape(f"{e.t:.1f} {e.kind}: {e.text}") for e in events[-4:])
-        if hasattr(self, "_status_h"):
-            self._set_html("status", self._status_h,
-                           f'<p class="note">{html.escape(self._note)}</p>'
-                           f'<p style="font-size:0.75em">{last}</p>')
+        self._set_html("status", self._status_h,
+                       f'<p class="note">{html.escape(self._note)}</p>'
+                       f'<p style="font-size:0.75em">{last}</p>')
         if self.timeline is not None:
             self._update_timeline()
         now = time.monotonic()

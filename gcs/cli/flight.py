@@ -21,6 +21,7 @@ from gcs.cli.run import FlyOptions, ViewOptions, fly, sim_layout, sim_mocap
 from gcs.config import ConfigError, load_config
 from gcs.flight.link import LinkError
 from gcs.flight.outcome import EXIT_BAD_INPUT, EXIT_NOT_STARTED, exit_code
+from sitl.spec import PX4_BASE_PORT
 
 __all__ = ["add_fly_arguments", "add_sim_arguments", "main_fly", "main_sim"]
 
@@ -35,6 +36,9 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
                         "(EKF2 vision, GPS off) and the target seen through it")
     p.add_argument("--vehicle", metavar="VEHICLE.toml", default=None,
                    help="the simulated vehicles' response model (swarmcap fit --out)")
+    p.add_argument("--base-port", type=int, default=PX4_BASE_PORT,
+                   help="offboard port of the first simulated vehicle (default 14540, as "
+                        "PX4 SITL); another one lets two sims run side by side")
     p.add_argument("--keep-params", action="store_true",
                    help="do not write the simulated vehicles' failsafe parameters (they boot "
                         "with PX4's defaults, which pre-flight refuses)")
@@ -146,7 +150,11 @@ def main_sim(args: argparse.Namespace) -> int:
     if bad:
         print(f"swarmcap sim: {bad}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    cfg, specs = sim_layout(args.pursuers, mocap=args.mocap,
+    if not 1024 <= args.base_port <= 65535 - 300:
+        print(f"swarmcap sim: --base-port {args.base_port}: must be in 1024..65235",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    cfg, specs = sim_layout(args.pursuers, base_port=args.base_port, mocap=args.mocap,
                             failsafe="px4", **spec_kw)
     log = None if args.json else print
     try:

@@ -119,12 +119,15 @@ async def fly(cfg: GcsConfig, opts: FlyOptions = FlyOptions(), log=print) -> dic
                             token=opts.view.token)
             url = view.start()
             flight.observe(view)
-            stack.callback(lambda: print(f"web view: {view.stats()}", file=sys.stderr,
-                                         flush=True))
+
+            def view_stats() -> None:
+                stats = view.stats()
+                flight.summary_extra.update(stats)
+                print(f"web view: {stats}", file=sys.stderr, flush=True)
+
+            stack.callback(view_stats)
             stack.callback(view.stop)
-            note = "" if view.controls_enabled else " (controls disabled: " \
-                "--allow-remote-control)"
-            say(f"web view: open {url}{note}")
+            say(f"web view: open {url}{view.note}")
         _signals(flight, stack)
         if opts.view is not None:
             stack.enter_context(_operator_console(flight))
