@@ -144,7 +144,7 @@ def read_faults(swarm: SimSwarm, lines, log=print) -> None:
             log(f"fault refused: {e}")
             continue
         now = swarm.elapsed()
-        swarm.call(lambda v=v: v.set_faults(at=v.faults.at + ((kind, now),)))
+        swarm.call(lambda v=v, item=(kind, now): v.set_faults(at=v.faults.at + (item,)))
         log(f"fault: vehicle {sid} {kind} from {now:.2f} s", flush=True)
 
 
