@@ -1,13 +1,14 @@
 """Ground-station loop timing and CPU with simulated vehicles in a separate process.
 
-    .venv/bin/python benchmarks/bench_gcs.py [--n 4 16] [--duration 30]
+    .venv/bin/python benchmarks/bench_gcs.py [--n 4 16] [--duration 30] [--quick]
 
 For each N: N capture + 1 target simulated PX4 vehicles (sitl.SimSwarm) run in a child
 process; this process is the ground station alone (MAVSDK links, the 33 Hz loop, the
 mission step, the watchdog) flying the whole mission (take-off, `--duration` s of
 mission, landing). Prints the loop's period jitter, overruns, telemetry age at control
 time and this process's CPU (the goals: 4 + 1 p99 jitter < 3 ms, no overruns, age < 50 ms;
-16 + 1 jitter < 5 ms).
+16 + 1 jitter < 5 ms). `--quick`: 4 + 1 vehicles, 5 s of mission (a smoke run). A flight
+that fails, or leaves a vehicle off the ground, is reported and the exit code is 1.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from gcs.cli.run import fly, sim_layout
+from gcs.cli.run import FlyOptions, fly, sim_layout
 
 
 def serve(n: int, ports: list[int]) -> None:
@@ -50,26 +51,45 @@ def swarm_process(n: int):
         child.wait(timeout=30)
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, nargs="+", default=[4, 16])
     ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--quick", action="store_true", help="4 + 1 vehicles, 5 s of mission")
     ap.add_argument("--serve", type=int, nargs="+", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.serve:
         serve(a.serve[0], a.serve[1:])
-        return
+        return 0
+    if a.quick:
+        a.n, a.duration = [4], 5.0
+    bad = 0
     print(f"{'vehicles':>9} {'p99 jitter ms':>13} {'max jitter ms':>13} {'overruns':>8} "
           f"{'age p99 ms':>10} {'step p99 ms':>11} {'GCS CPU %':>9} {'captured':>8}")
     for n in a.n:
         with swarm_process(n) as cfg:
             cpu0, wall0 = time.process_time(), time.monotonic()
-            s = asyncio.run(fly(cfg, a.duration, headless=True, log=None))
+            s = asyncio.run(fly(cfg, FlyOptions(duration=a.duration), log=None))
             cpu = 100 * (time.process_time() - cpu0) / (time.monotonic() - wall0)
         print(f"{n:>6} + 1 {s['loop_p99_jitter_ms']:>13.2f} {s['loop_max_jitter_ms']:>13.2f} "
               f"{s['overruns']:>8} {s['telemetry_age_p99_ms']:>10.1f} {s['compute_p99_ms']:>11.2f} "
               f"{cpu:>9.1f} {str(s['captured']):>8}", flush=True)
+        bad += report_problems(s)
+    return 1 if bad else 0
+
+
+def report_problems(s: dict) -> int:
+    """Print what went wrong in a flight's summary (not started, a failure, a vehicle not
+    on the ground); the number of problems."""
+    problems = [] if s["started"] else ["the mission did not start"]
+    if s["failure"]:
+        problems.append(f"failure: {s['failure']}")
+    problems += [f"{o['name']} {o['state']}: {o['what']}" for o in s["outcomes"]
+                 if o["state"] not in ("landed", "disarmed")]
+    for p in problems:
+        print(f"    {p}", flush=True)
+    return len(problems)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -4,9 +4,10 @@
 
 Two flights of N capture + 1 target simulated vehicles (in a child process, as in
 bench_gcs.py), one recorded and one not, in one run. Prints the tick's compute time
-(median, p99) for both, the recorder's own share of the tick (its snapshot), and the
-bytes per tick, extrapolated to a 10-minute flight at the mission's rate (goals: under
-5 % of a tick; under 50 MB for 10 minutes of 5 vehicles).
+(median, p99) for both, the recorder's own share of the tick (its `on_tick` queues the
+tick's record), and the bytes per tick, extrapolated to a 10-minute flight at the
+mission's rate (goals: under 5 % of a tick; under 50 MB for 10 minutes of 5 vehicles). A
+flight that fails, or leaves a vehicle off the ground, is reported and the exit code is 1.
 """
 
 from __future__ import annotations
@@ -18,12 +19,12 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from bench_gcs import swarm_process  # noqa: E402
+from bench_gcs import report_problems, swarm_process  # noqa: E402
 
-from gcs.cli.run import fly  # noqa: E402
+from gcs.cli.run import FlyOptions, fly  # noqa: E402
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=4)
     ap.add_argument("--duration", type=float, default=60.0)
@@ -32,14 +33,16 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for label, record in (("not recorded", None), ("recorded", Path(tmp) / "b.mcap")):
             with swarm_process(a.n) as cfg:
-                out[label] = asyncio.run(fly(cfg, a.duration, headless=True, log=None,
-                                             record=record))
+                out[label] = asyncio.run(fly(cfg, FlyOptions(duration=a.duration,
+                                                             record=record), log=None))
     period_ms = 1e3 * cfg.mission.dt
     print(f"{a.n} + 1 vehicles, {a.duration:g} s of mission each")
+    bad = 0
     for label, s in out.items():
         print(f"  {label:<13} tick compute median {s['compute_median_ms']:.3f} ms, "
               f"p99 {s['compute_p99_ms']:.3f} ms; loop p99 jitter "
               f"{s['loop_p99_jitter_ms']:.2f} ms, overruns {s['overruns']}")
+        bad += report_problems(s)
     r = out["recorded"]
     base = out["not recorded"]["compute_median_ms"]
     cost = r["recording_tick_cost_p50_ms"]
@@ -51,7 +54,8 @@ def main() -> None:
     ten = per_tick * 600 / cfg.mission.dt
     print(f"  file: {r['recording_bytes'] / 1e6:.2f} MB for {r['ticks']} ticks = "
           f"{per_tick / 1e3:.2f} kB per tick -> {ten / 1e6:.1f} MB for 10 minutes")
+    return 1 if bad else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -4,7 +4,8 @@ All return a velocity command bounded by the target's own v_max and kept inside
 `geofence.target_box` (the arena less room for a ring around it), braking in time.
 Strategies, by name (and kernel code):
 - `game` (0): its pairwise equilibrium strategy against the nearest capture UAV (SPEC.md
-  section 1), command = v + a_e * accel_time, like the pursuers';
+  section 1), command = v + a_e * accel_time with its own accel_time and a_e within its
+  own a_max (the pursuers' method does not change how it flies);
 - `flee` (1): full speed away from the capture UAVs, weighted by inverse square distance;
 - `straight` (2): constant heading at full speed, reflected off the arena walls;
 - `random` (3): full speed with a random-walk heading (turn_rate_std rad/sqrt(s));
@@ -75,8 +76,10 @@ def evader_command(kp, tk, tpos, tvel, pos, vel, active, waypoints, state, out):
         shift = np.empty((1, 3))
         riccati_batch(d0, w0, kp.s1, kp.s2, kp.s3, kp.rp, kp.re, kp.horizon, kp.lead,
                       a_p, a_e, pred, shift)
+        an = math.sqrt(a_e[0, 0] ** 2 + a_e[0, 1] ** 2 + a_e[0, 2] ** 2)
+        g = tk.accel_time * (min(1.0, tk.a_max / an) if an > 0 else 1.0)
         for a in range(3):
-            out[a] = tvel[a] + a_e[0, a] * kp.accel_time
+            out[a] = tvel[a] + a_e[0, a] * g
     elif s == FLEE:
         for j in range(pos.shape[0]):
             if not active[j]:

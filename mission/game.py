@@ -53,16 +53,11 @@ MAX_T = 1e9  # s: conjugate times beyond this are reported as none
 class GameWeights(Settings):
     """Isotropic game weights: terminal s1 |d|^2 + 2 s2 d.w + s3 |w|^2, controls rp, re."""
 
-    s1: float = setting(10.0, ge=0, doc="terminal weight on the distance")
-    s2: float = setting(0.0, doc="terminal cross weight, s2^2 <= s1 s3")
-    s3: float = setting(0.0, ge=0, doc="terminal weight on the relative velocity")
+    s1: float = setting(10.0, doc="terminal weight on the distance")
+    s2: float = setting(0.0, doc="terminal cross weight")
+    s3: float = setting(0.0, doc="terminal weight on the relative velocity")
     rp: float = setting(1.0, gt=0, doc="pursuer's control weight")
     re: float = setting(4.0, gt=0, doc="evader's control weight")
-
-    def rules(self):
-        yield ("s2", self.s2 * self.s2 <= self.s1 * self.s3,
-               f"must satisfy s2^2 <= s1*s3 ({self.s1 * self.s3}) so the terminal cost is "
-               "positive semi-definite")
 
     def as_tuple(self) -> tuple[float, float, float, float, float]:
         return float(self.s1), float(self.s2), float(self.s3), float(self.rp), float(self.re)

@@ -10,7 +10,15 @@ Methods
   and tube term corrected, the target-velocity feed-forward, the safety filter.
 - `swarmcap`: ours: the closed-form game, the pursuit command v + a_p * 0.5 s (it reaches
   the saddle-point acceleration through the vehicle's lag), order-preserving (cyclic)
-  assignment, the gap-equalising spacing law, the safety filter.
+  assignment, even slots in azimuth order, the safety filter; and, for PX4's 0.24 s
+  velocity dead time (issue 15): every vehicle's state predicted over its delay with the
+  vehicle model (mission.predict), the estimator's velocity bias estimated and flown
+  out, a linear tube term, PX4's velocity deficit cancelled through the model instead of
+  a velocity-error boost, the target's acceleration fed forward, slots no stiffer than
+  1 m of arc, 1.2 m of ring per UAV.
+- `swarmcap-recorded`: `swarmcap` as it flew PX4 SIH in issue 15 (no prediction, the
+  paper's tube term, the velocity-error boost k_vel 1.5, lead 0.1 s, the filter on the
+  telemetry as it is): the wobble the vehicle model must reproduce.
 
 Baselines (the paper's "Flux Guidance" and "Least Squares" are not specified, so these
 are what a user would otherwise reach for; both use the same capture test and filter)
@@ -23,11 +31,15 @@ Ablations (each changes one switch of a method)
 - `paper-noff`: `paper` without the target-velocity feed-forward (its command as printed).
 - `swarmcap-greedy`: `swarmcap` with greedy instead of order-preserving assignment.
 - `paper-cyclic`: `paper` with order-preserving instead of greedy assignment.
-- `swarmcap-paper-u4`: `swarmcap` with the paper's spacing term instead of gap-equalising.
+- `swarmcap-paper-u4`: `swarmcap` with the paper's spacing term instead of its even
+  slots.
 - `paper-equalise`: `paper` with the gap-equalising spacing law.
 - `swarmcap-current`: `swarmcap` with the ring centred on the current target, not the
   game's prediction.
 - `swarmcap-nofilter`, `paper-nofilter`: without the separation safety filter.
+- `paper-faithful`: the paper as printed: its law, its RK4 solver, greedy assignment, no
+  target-velocity feed-forward, no safety filter, no geofence (only SPEC.md's [fix] of
+  u3, without which u3 is undefined at the centreline).
 """
 
 from __future__ import annotations
@@ -36,9 +48,20 @@ from typing import Any
 
 from mission.params import MissionParams, from_dict, merge_dicts
 
+# `swarmcap` as the issue-15 PX4 flights flew it (before the delay-robust controller).
+RECORDED: dict[str, Any] = {
+    "predict": False,
+    "bias_tau": 0.0,
+    "pipeline": {"k3": 2.0, "k_vel": 1.5, "tube": "paper", "deficit_ff": False,
+                 "accel_ff": 0.0, "spacing_arc": 0.0, "ring_spacing": 0.9},
+    "game": {"lead": 0.1},
+    "safety": {"predicted": False},
+}
+
 VARIANTS: dict[str, dict[str, Any]] = {
     "paper": {"method": "paper"},
     "swarmcap": {"method": "swarmcap"},
+    "swarmcap-recorded": {"method": "swarmcap", **RECORDED},
     "pursuit-field": {"method": "swarmcap", "pursuit": "pure", "ring": "field"},
     "pn-field": {"method": "swarmcap", "pursuit": "pn", "ring": "field"},
     "paper-noff": {"method": "paper", "pipeline": {"feedforward": False}},
@@ -49,6 +72,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "swarmcap-current": {"method": "swarmcap", "centre": "current"},
     "swarmcap-nofilter": {"method": "swarmcap", "safety": {"separation_filter": False}},
     "paper-nofilter": {"method": "paper", "safety": {"separation_filter": False}},
+    "paper-faithful": {"method": "paper", "pipeline": {"feedforward": False},
+                       "safety": {"separation_filter": False, "geofence": False}},
 }
 MAIN = ("paper", "swarmcap")
 

@@ -19,6 +19,7 @@ from typing import Any
 
 from mission.declare import SettingError, Settings, build, kernel_type, kernel_values, setting
 from mission.game import GameWeights, conjugate_time
+from mission.vehicle import VehicleParams
 
 METHODS = ("paper", "swarmcap")
 SPACING = ("paper", "equalise", "slots")
@@ -27,6 +28,7 @@ CENTRE = ("predicted", "current")
 SOLVERS = ("riccati", "iterative")
 PURSUIT_LAWS = ("game", "pure", "pn")
 RING_LAWS = ("pipeline", "field")
+TUBE_LAWS = ("paper", "linear")
 TARGET_STRATEGIES = ("game", "flee", "straight", "random", "scripted", "still")
 
 ParamError = SettingError  # the refusal of a mission parameter
@@ -46,20 +48,34 @@ class PipelineParams(Settings):
     v_e: float = setting(0.5, unit="m/s", gt=0, doc="circulation speed along the ring")
     k1: float = setting(1.0, ge=0, doc="gain of u1, circulation")
     k2: float = setting(3.0, ge=0, doc="gain of u2, avoidance")
-    k3: float = setting(2.0, ge=0, doc="gain of u3, back into the tube")
+    k3: float = setting(0.5, ge=0, doc="gain of u3, back into the tube")
     k4: float = setting(1.0, ge=0, doc="gain of u4, spacing")
     alpha: float = setting(1.5, gt=1, doc="spacing band of the paper's u4")
     spacing: str = setting("slots", choices=SPACING, kernel="index",
                            doc="u4: as printed, linear gap-equalising, or even slots in "
                                "azimuth order")
+    spacing_arc: float = setting(1.0, unit="m", ge=0, le=10.0,
+                                 doc="slots: the arc over which u4 rises to 1 is at least "
+                                     "this long (0: half a slot)")
     k_approach: float = setting(1.5, unit="1/s", gt=0,
                                 doc="gain towards the assigned point in the approach")
     approach_arc: float = setting(math.pi / 3, unit="rad", gt=0, le=math.pi,
                                   doc="largest azimuth step of the approach's via point")
     feedforward: bool = setting(True, doc="add the target velocity estimate (SPEC [fix])")
-    ring_spacing: float = setting(0.9, unit="m", ge=0, kernel=False,
+    ring_spacing: float = setting(1.2, unit="m", ge=0, kernel=False,
                                   doc="centreline per UAV: r_l grows with N (0: fixed)")
-    k_vel: float = setting(1.5, ge=0, doc="ring phases: cmd += k_vel (cmd - v), 0: off")
+    k_vel: float = setting(0.0, ge=0, doc="ring phases: cmd += k_vel (cmd - v), 0: off")
+    tube: str = setting("linear", choices=TUBE_LAWS, kernel="index",
+                        doc="u3: the paper's smooth step, or linear in the offset (1 at "
+                            "r_x - r_s)")
+    deficit_ff: bool = setting(True,
+                               doc="ring phases: add what PX4's predicted velocity "
+                                   "integrator lacks against the drag (needs predict)")
+    accel_ff: float = setting(0.7, unit="s", ge=0, le=5.0,
+                              doc="ring phases: feed the target's acceleration forward, "
+                                  "v_target + accel_ff a_target")
+    accel_tau: float = setting(0.05, unit="s", gt=0, le=5.0,
+                               doc="filter time of the target's acceleration estimate")
 
     def rules(self):
         yield "r_a", self.r_a > self.r_s, f"must be > r_s ({self.r_s})"
@@ -82,7 +98,7 @@ class GameParams(GameWeights):
                           doc="closed form, or the paper's iterative RK4 sweeps")
     tol: float = setting(1e-6, gt=0, doc="iterative solver: gradient norm to stop at")
     max_iter: int = setting(100, ge=1, doc="iterative solver: iterations per tick")
-    lead: float = setting(0.1, unit="s", ge=0,
+    lead: float = setting(0.0, unit="s", ge=0,
                           doc="ring centre = target predicted this far ahead")
     accel_time: float = setting(0.5, unit="s", gt=0,
                                 doc="pursuit command = v + a_p accel_time, saturated")
@@ -99,7 +115,11 @@ class GameParams(GameWeights):
         return {"steps": self.steps}
 
     def rules(self):
-        yield from super().rules()
+        yield ("s1", self.s1 >= 0, "must be >= 0")
+        yield ("s3", self.s3 >= 0, "must be >= 0")
+        yield ("s2", self.s2 * self.s2 <= self.s1 * self.s3,
+               f"must satisfy s2^2 <= s1*s3 ({self.s1 * self.s3}) so the terminal cost is "
+               "positive semi-definite")
         yield ("grid_dt", self.grid_dt <= self.horizon / 2,
                f"must be in (0, horizon/2 = {self.horizon / 2}]")
         yield "lead", self.lead <= self.horizon, f"must be <= horizon ({self.horizon})"
@@ -118,6 +138,10 @@ class SafetyParams(Settings):
                            doc="braking the filter and the fence count on")
     tau: float = setting(0.75, unit="s", ge=0,
                          doc="velocity response lag the filter and the fence allow for")
+    predicted: bool = setting(True,
+                              doc="the filter and the geofence act on each vehicle's state "
+                                  "predicted over its delay (mission.predict), not on the "
+                                  "telemetry as it is")
     geofence: bool = setting(True, doc="limit commands so vehicles stop inside the arena")
     fence_margin: float = setting(1.0, unit="m", ge=0,
                                   doc="vehicles are held this far inside the arena box")
@@ -144,6 +168,10 @@ class TargetParams(Settings):
 
     v_max: float = setting(2.5, unit="m/s", gt=0, doc="the target's top speed")
     a_max: float = setting(4.0, unit="m/s^2", gt=0, doc="the target's acceleration limit")
+    accel_time: float = setting(0.55, unit="s", gt=0, le=5.0,
+                                doc="game: command = v + a_e accel_time, a_e within a_max "
+                                    "(its own: ~1 / PX4's MPC_XY_VEL_P_ACC, so PX4's P loop "
+                                    "realises a_e)")
     strategy: str = setting("game", choices=TARGET_STRATEGIES, kernel="index",
                             doc="how it moves (mission.evader)")
     heading: float = setting(0.0, unit="rad", doc="initial heading of straight and random")
@@ -188,6 +216,20 @@ class MissionParams(Settings):
                         doc="ring law (baseline: a potential-field ring)")
     pn_gain: float = setting(3.0, gt=0, doc="navigation constant of pn")
     k_field: float = setting(1.5, unit="1/s", gt=0, doc="radial and repulsion gain of field")
+    predict: bool = setting(True,
+                            doc="predict each capture UAV over its delay (telemetry age + "
+                                "vehicle.delay_h) with the vehicle model (mission.predict)")
+    telemetry_age: float = setting(0.02, unit="s", ge=0, le=0.5,
+                                   doc="age of the telemetry the mission acts on")
+    bias_tau: float = setting(0.5, unit="s", ge=0, le=30.0,
+                              doc="estimate each vehicle's velocity-estimate bias (its "
+                                  "velocity minus its position's rate) over this time and "
+                                  "fly it out (0: off)")
+    predict_ahead: float = setting(0.0, unit="s", ge=0, le=1.0,
+                                   doc="predict this much further (the last command held)")
+    vehicle: VehicleParams = setting(factory=VehicleParams, kernel=False,
+                                     doc="the vehicle model the mission predicts with "
+                                         "(swarmcap fit --out writes one)")
     pipeline: PipelineParams = setting(factory=PipelineParams)
     game: GameParams = setting(factory=GameParams)
     safety: SafetyParams = setting(factory=SafetyParams)
@@ -236,8 +278,12 @@ METHOD_PRESETS: dict[str, dict[str, Any]] = {
     "swarmcap": {},
     "paper": {
         "assignment": "greedy",
-        "pipeline": {"spacing": "paper", "ring_spacing": 0.0, "k_vel": 0.0},
-        "game": {"solver": "iterative", "accel_time": 0.03},
+        "predict": False,
+        "bias_tau": 0.0,
+        "pipeline": {"spacing": "paper", "ring_spacing": 0.0, "k_vel": 0.0, "k3": 2.0,
+                     "tube": "paper", "deficit_ff": False, "accel_ff": 0.0,
+                     "spacing_arc": 0.0},
+        "game": {"solver": "iterative", "accel_time": 0.03, "lead": 0.1},
     },
 }
 

@@ -22,6 +22,8 @@ from numba import njit, vectorize
 SPACING_PAPER = 0
 SPACING_EQUALISE = 1
 SPACING_SLOTS = 2
+TUBE_PAPER = 0
+TUBE_LINEAR = 1
 _EPS = 1e-9
 
 
@@ -213,9 +215,17 @@ def pipeline_kernel(kp, pos, active, ring, ctrl, centre, tvel, cmd, sub):
         # u2: avoid the other active UAVs.
         avoidance(pos, i, active, kp.r_s, kp.r_a, u2)
         sub[1, i, :] = u2
-        # u3: stay in the tube ([fix]: sigma(d_t, r_s, r_x), zero on the centreline).
+        # u3: stay in the tube ([fix]: sigma(d_t, r_s, r_x), zero on the centreline), or
+        # (tube = "linear") in proportion to the offset, 1 at r_x - r_s and bounded there:
+        # the paper's cubic is flat at the centreline and steep (8.6 / s at k3 = 2)
+        # halfway out, which a delayed vehicle turns into a limit cycle.
         ox, oy, oz, delta = tube_offset(pos[i], centre, kp.r_l)
-        if delta > _EPS:
+        if delta > _EPS and kp.tube == TUBE_LINEAR:
+            s3 = min(1.0 / (kp.r_x - kp.r_s), 1.0 / delta)
+            sub[2, i, 0] = -s3 * ox
+            sub[2, i, 1] = -s3 * oy
+            sub[2, i, 2] = -s3 * oz
+        elif delta > _EPS:
             s3 = sigma(kp.r_x - delta, kp.r_s, kp.r_x) / delta
             sub[2, i, 0] = -s3 * ox
             sub[2, i, 1] = -s3 * oy
@@ -235,8 +245,12 @@ def pipeline_kernel(kp, pos, active, ring, ctrl, centre, tvel, cmd, sub):
                 u4 = (gap_a[i] - gap_b[i]) / even
                 u4 = min(1.0, max(-1.0, u4))
             else:
+                # Full push half a slot away, or `spacing_arc` (m) of arc when that is
+                # longer: a crowded ring's slots are short, and the same push over a
+                # shorter arc is a stiffer loop than PX4's lag allows.
                 _, _, a, _ = radial(pos[i], centre)
-                u4 = wrap_pi(ref + even * rank[i] - a) / (0.5 * even)
+                band = max(0.5 * even, kp.spacing_arc / kp.r_l)
+                u4 = wrap_pi(ref + even * rank[i] - a) / band
                 u4 = min(1.0, max(-1.0, u4))
         sub[3, i, 0] = u4 * tx
         sub[3, i, 1] = u4 * ty

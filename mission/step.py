@@ -4,11 +4,18 @@
 ground station and the evaluation all call; `Mission` wraps it for Python callers with
 its persistent state (phases, assignment, ring rotation, dwell timer, solver warm start).
 
-Order of work in a tick: the game for every active pursuer -> the ring centre (the
-target predicted `lead` ahead by the game against its nearest pursuer, or the target
-itself) -> phases -> assignment when due -> commands per phase (pursuit: v + a_p *
-accel_time; approach: the assigned rotating point; pipeline: the four-term controller)
--> geofence -> separation filter (the target counts as an obstacle) -> success test.
+Order of work in a tick: (with `predict`) every capture UAV's state predicted over its
+delay, to when the command computed now starts to act (mission.predict), the target
+extrapolated as far -> the game for every active pursuer -> the ring centre (the target
+predicted `lead` ahead by the game against its nearest pursuer, or the target itself)
+-> phases -> assignment when due -> commands per phase (pursuit: v + a_p * accel_time;
+approach: the assigned rotating point; pipeline: the four-term controller), in the ring
+phases the target's acceleration fed forward, the velocity-error boost and PX4's
+velocity deficit cancelled -> geofence -> separation filter (the target counts as an
+obstacle) -> success test (on the measured state) -> the predictor learns the commands.
+
+Long because the tick is one compiled function in that order, each stage feeding the
+next; the stages themselves live in their modules (game, pipeline, predict, safety).
 """
 
 from __future__ import annotations
@@ -42,16 +49,30 @@ from mission.pipeline import (
     sat3,
     wrap_2pi,
 )
+from mission.predict import (
+    N_PRED,
+    advance_predictor,
+    bias_filter,
+    predict_states,
+    predictor_params,
+    velocity_bias,
+)
 from mission.safety import separation_filter
+from mission.vehicle import P_DELAY_H, P_DRAG_H, P_DRAG_V, P_GAIN, P_KP_H, P_KP_V
 
 SOLVER_RICCATI = 0
 ASSIGN_GREEDY = 0
 CENTRE_PREDICTED = 0
 RING_FIELD = 1
 
-# Float state slots.
+# Float state slots: ..., the target's last velocity (3) and filtered acceleration (3).
 F_RING_ANGLE, F_DWELL, F_CAPTURED, F_CAPTURE_TIME, F_STARTED, F_K = range(6)
-N_FSTATE = 6
+F_TVEL, F_TACC, F_TSEEN = 6, 9, 12
+F_TBIAS = 13  # the target's velocity-bias filter (7 slots, mission.predict.bias_filter)
+N_FSTATE = 20
+# m/s^2: how far the predicted PX4 integrator may stray from holding the measured
+# velocity (a 5 m/s step takes it about 2 m/s^2 away, briefly).
+I_SPAN = 2.5
 # Per-tick counters returned in `info`.
 I_FILTERED, I_FENCED, I_ASSIGNED, I_GAME_FAIL = range(4)
 N_INFO = 4
@@ -59,11 +80,12 @@ N_INFO = 4
 
 @njit(cache=True)
 def new_state(n, steps):
-    """Fresh mission state for n UAVs: (phase, assigned, fstate, ap_grid, ae_grid)."""
+    """Fresh mission state for n UAVs: (phase, assigned, fstate, ap_grid, ae_grid,
+    pstate) (pstate: the predictor's model copies, mission.predict)."""
     fstate = np.zeros(N_FSTATE)
     fstate[F_CAPTURE_TIME] = math.nan
     return (np.zeros(n, np.int64), np.full(n, -1, np.int64), fstate,
-            np.zeros((n, steps + 1, 3)), np.zeros((n, steps + 1, 3)))
+            np.zeros((n, steps + 1, 3)), np.zeros((n, steps + 1, 3)), np.zeros((n, N_PRED)))
 
 
 @njit(cache=True)
@@ -75,16 +97,19 @@ def new_outputs(n):
 
 
 @njit(cache=True)
-def step_kernel(kp, t, pos, vel, active, tpos, tvel, target_known, phase, assigned, fstate,
-                ap_grid, ae_grid, cmd, centre, pred, a_p, conv, iters, sub, info):
+def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, assigned,
+                fstate, ap_grid, ae_grid, pstate, cmd, centre, pred, a_p, conv, iters, sub,
+                info):
     """Advance the mission one tick; writes cmd (N, 3) and the step's outputs in place.
 
-    pos, vel (N, 3) world ENU of the capture UAVs; active (N,) bool; tpos, tvel (3,) the
-    target estimate. State: phase, assigned (N,) int64, fstate (N_FSTATE,), ap_grid and
-    ae_grid (N, steps + 1, 3) (iterative solver warm start). Outputs: centre (3,) the
-    ring centre, pred (N, 3) the game's predicted target point (world) per pursuer,
-    a_p (N, 3), conv (N,) bool, iters (N,) int64, sub (4, N, 3) the pipeline
-    sub-commands, info (N_INFO,) int64 counters. Returns True once captured.
+    vp: the vehicle model the mission predicts with (VehicleParams.packed()). pos, vel
+    (N, 3) world ENU of the capture UAVs, as measured; active (N,) bool; tpos, tvel (3,)
+    the target estimate. State: phase, assigned (N,) int64, fstate (N_FSTATE,), ap_grid
+    and ae_grid (N, steps + 1, 3) (iterative solver warm start), pstate (N, N_PRED) (the
+    predictor). Outputs: centre (3,) the ring centre, pred (N, 3) the game's predicted
+    target point (world) per pursuer, a_p (N, 3), conv (N,) bool, iters (N,) int64,
+    sub (4, N, 3) the pipeline sub-commands, info (N_INFO,) int64 counters. Returns True
+    once captured.
     """
     n = pos.shape[0]
     cmd[:] = 0.0
@@ -94,13 +119,83 @@ def step_kernel(kp, t, pos, vel, active, tpos, tvel, target_known, phase, assign
         if active[i]:
             n_active += 1
 
+    # With bias_tau, the target's velocity too is corrected by its estimate's bias (its
+    # reported velocity feeds the ring forward).
+    tvel_m = tvel
+    tvel = np.empty(3)
+    tbias = np.zeros(3)
+    if kp.bias_tau > 0 and target_known:
+        g = 1.0 - math.exp(-kp.dt / kp.bias_tau)
+        bias_filter(fstate[F_TBIAS:F_TBIAS + 7], tpos, tvel_m, g, kp.dt, tbias)
+    else:
+        fstate[F_TBIAS + 6] = 0.0
+    for a in range(3):
+        tvel[a] = tvel_m[a] - tbias[a]
+
+    # The target's acceleration, from its velocity estimates (first-order filtered,
+    # bounded by the braking the filter counts on).
+    if fstate[F_TSEEN] > 0 and target_known:
+        g = 1.0 - math.exp(-kp.dt / max(kp.accel_tau, 1e-6))
+        for a in range(3):
+            acc = (tvel[a] - fstate[F_TVEL + a]) / kp.dt
+            fstate[F_TACC + a] += g * (acc - fstate[F_TACC + a])
+    elif not target_known:
+        for a in range(3):
+            fstate[F_TACC + a] = 0.0
+    for a in range(3):
+        fstate[F_TVEL + a] = tvel[a]
+    fstate[F_TSEEN] = 1.0 if target_known else 0.0
+    tacc = fstate[F_TACC:F_TACC + 3]
+    an = math.sqrt(tacc[0] ** 2 + tacc[1] ** 2 + tacc[2] ** 2)
+    if an > kp.a_max:
+        for a in range(3):
+            tacc[a] *= kp.a_max / an
+
+    # The state each command meets: predicted over the delay (for the control with
+    # `predict`, for the geofence and the separation filter with `predicted`), or as
+    # measured; with bias_tau, the velocities corrected by each vehicle's estimated
+    # velocity bias (PX4 regulates its estimate: the bias is added to the commands).
+    fpos = np.empty((n, 3))
+    fvel = np.empty((n, 3))
+    pint = np.zeros((n, 3))
+    bias = np.zeros((n, 3))
+    ftpos = np.empty(3)
+    qp = predictor_params(vp, kp.telemetry_age)
+    velocity_bias(pstate, pos, vel, active, kp.bias_tau, kp.dt, bias)
+    run_predictor = kp.predict or kp.predicted
+    horizon = 0.0
+    if run_predictor:
+        horizon = kp.telemetry_age + vp[P_DELAY_H] + kp.predict_ahead
+        predict_states(pstate, pos, vel, active, qp, horizon, fpos, fvel, pint)
+    else:
+        fpos[:] = pos
+        fvel[:] = vel
+    for i in range(n):
+        for a in range(3):
+            fvel[i, a] -= bias[i, a]
+            fpos[i, a] -= bias[i, a] * horizon
+    for a in range(3):
+        ftpos[a] = tpos[a] + tvel[a] * horizon
+    if kp.predict:
+        ppos, pvel, ptpos = fpos, fvel, ftpos
+    else:
+        ppos = pos.copy()
+        pvel = vel - bias
+        ptpos = tpos.copy()
+    if kp.predicted:
+        spos, svel, stpos = fpos, fvel, ftpos
+    else:
+        spos = pos.copy()
+        svel = vel - bias
+        stpos = tpos.copy()
+
     # The game, for every pursuer (inactive rows are computed but unused).
     d0 = np.empty((n, 3))
     w0 = np.empty((n, 3))
     for i in range(n):
         for a in range(3):
-            d0[i, a] = tpos[a] - pos[i, a]
-            w0[i, a] = tvel[a] - vel[i, a]
+            d0[i, a] = ptpos[a] - ppos[i, a]
+            w0[i, a] = tvel[a] - pvel[i, a]
     a_e = np.empty((n, 3))
     shift = np.empty((n, 3))
     if kp.solver == SOLVER_RICCATI:
@@ -127,20 +222,20 @@ def step_kernel(kp, t, pos, vel, active, tpos, tvel, target_known, phase, assign
                 best = dd
                 nearest = i
     for a in range(3):
-        centre[a] = tpos[a]
+        centre[a] = ptpos[a]
         if kp.centre == CENTRE_PREDICTED and nearest >= 0 and conv[nearest]:
             centre[a] += tvel[a] * kp.lead + shift[nearest, a]
     for i in range(n):
         if not conv[i] and active[i]:
             info[I_GAME_FAIL] += 1
         for a in range(3):
-            pred[i, a] += pos[i, a]
+            pred[i, a] += ppos[i, a]
 
     # Phases and assignment.
     fstate[F_RING_ANGLE] = wrap_2pi(fstate[F_RING_ANGLE] + kp.v_e / kp.r_l * kp.dt)
     k = int(fstate[F_K])
-    need = update_phases(kp, pos, active, phase, assigned, k, fstate[F_RING_ANGLE], centre,
-                         tpos, target_known)
+    need = update_phases(kp, ppos, active, phase, assigned, k, fstate[F_RING_ANGLE], centre,
+                         ptpos, target_known)
     if need or k != n_active:
         k = n_active
         fstate[F_K] = k
@@ -155,7 +250,7 @@ def step_kernel(kp, t, pos, vel, active, tpos, tvel, target_known, phase, assign
             capture_points_kernel(centre, kp.r_l, k, fstate[F_RING_ANGLE], points)
             sel = np.empty((k, 3))
             for q in range(k):
-                sel[q] = pos[idx[q]]
+                sel[q] = ppos[idx[q]]
             out = np.empty(k, np.int64)
             if kp.assignment == ASSIGN_GREEDY:
                 greedy_assign_kernel(sel, points, out)
@@ -182,34 +277,53 @@ def step_kernel(kp, t, pos, vel, active, tpos, tvel, target_known, phase, assign
         ctrl[i] = p == PIPELINE or p == CAPTURED
         appr[i] = p == APPROACH
         purs[i] = p == PURSUIT
-    pursuit_kernel(kp, pos, vel, tpos, tvel, a_p, purs, cmd)
+    # The ring follows the target's velocity, and with accel_ff its acceleration: the
+    # vehicles' velocity lags a change by about that long.
+    ffv = np.empty(3)
+    for a in range(3):
+        ffv[a] = tvel[a] + kp.accel_ff * tacc[a]
+    pursuit_kernel(kp, ppos, pvel, ptpos, tvel, a_p, purs, cmd)
     sub[:] = 0.0
     if kp.ring == RING_FIELD:
-        field_ring_kernel(kp, pos, active, ctrl, centre, tvel, cmd)
+        field_ring_kernel(kp, ppos, active, ctrl, centre, ffv, cmd)
     else:
-        pipeline_kernel(kp, pos, active, ring, ctrl, centre, tvel, cmd, sub)
+        pipeline_kernel(kp, ppos, active, ring, ctrl, centre, ffv, cmd, sub)
         if k > 0:
-            approach_kernel(kp, pos, active, appr, assigned, k, fstate[F_RING_ANGLE],
-                            centre, tvel, cmd)
+            approach_kernel(kp, ppos, active, appr, assigned, k, fstate[F_RING_ANGLE],
+                            centre, ffv, cmd)
 
-    # Ring phases: boost the velocity error, cmd += k_vel (cmd - v). The vehicle's
-    # response (PX4: ~0.55 s + 0.19 s lag, 31 % steady deficit) is then ~(1 + k_vel)
-    # times faster and its deficit shrinks to d / (1 + (1 - d) k_vel) (15 % at k_vel 1.5).
-    # Without it the tube term (2 m/s over 0.35 m) rings against the lag: the radius
-    # swings +-0.35 m and the gaps never settle while the target keeps moving.
-    if kp.k_vel > 0 and kp.ring != RING_FIELD:
+    # Ring phases: what the vehicle does with a velocity command. PX4's velocity PID
+    # against the airframe's drag falls short of a new command by drag / (kp + drag)
+    # (36 % on PX4 SIH) until its integrator catches up (~7 s). Either boost the
+    # velocity error, cmd += k_vel (cmd - v) (fast, but a gain on a delayed loop), or,
+    # with deficit_ff, add what the predicted integrator still lacks to hold the
+    # commanded velocity against the drag: cmd += (drag cmd / gain - I) / kp (a
+    # feed-forward through the model, no extra loop gain).
+    if kp.ring != RING_FIELD:
         for i in range(n):
-            if active[i] and (ctrl[i] or appr[i]):
+            if not (active[i] and (ctrl[i] or appr[i])):
+                continue
+            if kp.deficit_ff and kp.predict:
                 for a in range(3):
-                    cmd[i, a] += kp.k_vel * (cmd[i, a] - vel[i, a])
-                sat3(cmd[i], kp.v_max)
+                    dr = vp[P_DRAG_V] if a == 2 else vp[P_DRAG_H]
+                    kpa = vp[P_KP_V] if a == 2 else vp[P_KP_H]
+                    # The predicted integrator, kept within I_SPAN of what holds the
+                    # measured velocity (a copy that ran on commands PX4 did not fly,
+                    # while the ground station held, cannot push far).
+                    hold = dr * pvel[i, a] / vp[P_GAIN]
+                    ia = min(max(pint[i, a], hold - I_SPAN), hold + I_SPAN)
+                    cmd[i, a] += (dr * cmd[i, a] / vp[P_GAIN] - ia) / kpa
+            if kp.k_vel > 0:
+                for a in range(3):
+                    cmd[i, a] += kp.k_vel * (cmd[i, a] - pvel[i, a])
+            sat3(cmd[i], kp.v_max)
 
     # Safety: geofence, then separation with the target as one more obstacle.
     if kp.geofence:
         lo = np.array([kp.lo_x, kp.lo_y, kp.lo_z])
         hi = np.array([kp.hi_x, kp.hi_y, kp.hi_z])
         for i in range(n):
-            if active[i] and fence_clamp(pos[i], cmd[i], lo, hi, kp.fence_margin, kp.a_max,
+            if active[i] and fence_clamp(spos[i], cmd[i], lo, hi, kp.fence_margin, kp.a_max,
                                            kp.tau):
                 info[I_FENCED] += 1
     if kp.separation_filter and n_active > 0:
@@ -217,11 +331,11 @@ def step_kernel(kp, t, pos, vel, active, tpos, tvel, target_known, phase, assign
         allv = np.empty((n + 1, 3))
         allc = np.empty((n + 1, 3))
         alla = np.zeros(n + 1, np.bool_)
-        allp[:n] = pos
-        allv[:n] = vel
+        allp[:n] = spos
+        allv[:n] = svel
         allc[:n] = cmd
         alla[:n] = active
-        allp[n] = tpos
+        allp[n] = stpos
         allv[n] = tvel
         allc[n] = tvel
         filtered = np.empty((n + 1, 3))
@@ -232,7 +346,14 @@ def step_kernel(kp, t, pos, vel, active, tpos, tvel, target_known, phase, assign
                 for a in range(3):
                     cmd[i, a] = filtered[i, a]
 
-    # Success: Eq. 1 and even gaps, held for the dwell.
+    if kp.bias_tau > 0:
+        for i in range(n):
+            if active[i]:
+                for a in range(3):
+                    cmd[i, a] += bias[i, a]
+                sat3(cmd[i], kp.v_max)
+
+    # Success: Eq. 1 and even gaps, held for the dwell (on the measured state).
     if fstate[F_CAPTURED] == 0:
         if success_condition(kp, pos, active, tpos, kp.gap_tolerance):
             fstate[F_DWELL] += kp.dt
@@ -245,6 +366,9 @@ def step_kernel(kp, t, pos, vel, active, tpos, tvel, target_known, phase, assign
         for i in range(n):
             if active[i] and phase[i] == PIPELINE:
                 phase[i] = CAPTURED
+    # The predictor learns the commands sent.
+    if run_predictor:
+        advance_predictor(pstate, pos, vel, active, cmd, qp, kp.dt)
     return fstate[F_CAPTURED] > 0
 
 
@@ -277,20 +401,24 @@ class Mission:
         self.n = n
         self.params = (params or MissionParams()).sized_for(n)
         self._kp = self.params.kernel()
+        self._vp = self.params.vehicle.packed()
         self.reset()
 
     def reset(self) -> None:
-        (self.phase, self.assigned, self.fstate, self.ap_grid,
-         self.ae_grid) = new_state(self.n, self._kp.steps)
+        (self.phase, self.assigned, self.fstate, self.ap_grid, self.ae_grid,
+         self.pstate) = new_state(self.n, self._kp.steps)
 
     def set_params(self, params: MissionParams) -> None:
         """Apply new (validated) parameters from the next tick on."""
         params = params.sized_for(self.n)
         if params.game.steps != self.params.game.steps:
-            _, _, _, self.ap_grid, self.ae_grid = new_state(self.n, params.game.steps)
+            _, _, _, self.ap_grid, self.ae_grid, _ = new_state(self.n, params.game.steps)
             self.fstate[F_STARTED] = 0.0
+        if params.vehicle != self.params.vehicle:
+            self.pstate[:] = 0.0  # the predictor restarts on the new model
         self.params = params
         self._kp = params.kernel()
+        self._vp = params.vehicle.packed()
 
     def step(self, t: float, pos, vel, tpos, tvel, active=None,
              target_known: bool = True) -> StepOutput:
@@ -303,10 +431,10 @@ class Mission:
         tpos = np.ascontiguousarray(tpos, float).reshape(3)
         tvel = np.ascontiguousarray(tvel, float).reshape(3)
         cmd, centre, pred, a_p, conv, iters, sub, info = new_outputs(n)
-        captured = step_kernel(self._kp, float(t), pos, vel, active, tpos, tvel,
+        captured = step_kernel(self._kp, self._vp, float(t), pos, vel, active, tpos, tvel,
                                bool(target_known), self.phase, self.assigned, self.fstate,
-                               self.ap_grid, self.ae_grid, cmd, centre, pred, a_p, conv,
-                               iters, sub, info)
+                               self.ap_grid, self.ae_grid, self.pstate, cmd, centre, pred,
+                               a_p, conv, iters, sub, info)
         return StepOutput(
             commands=cmd, phase=self.phase.copy(), assigned=self.assigned.copy(),
             centre=centre, predicted=pred, converged=conv, iterations=iters, sub=sub,
@@ -314,6 +442,11 @@ class Mission:
             capture_time=float(self.fstate[F_CAPTURE_TIME]), filtered=int(info[I_FILTERED]),
             fenced=int(info[I_FENCED]), reassigned=bool(info[I_ASSIGNED]),
         )
+
+    def forget_commands(self) -> None:
+        """The commands of the last ticks were not flown (the ground station held): the
+        predictor restarts from the next measurement, in steady flight."""
+        self.pstate[:] = 0.0
 
     @property
     def lost(self) -> np.ndarray:

@@ -21,8 +21,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-__all__ = ["CHI2_3DOF_999", "TargetFilter", "cv_process_noise", "cv_transition"]
+__all__ = ["CHI2_3DOF_999", "TargetFilter", "cv_filter_step", "cv_process_noise",
+           "cv_transition"]
 
 CHI2_3DOF_999 = 16.27  # chi-square, 3 dof, 99.9 %: gate of the innovation
 
@@ -141,3 +143,34 @@ class TargetFilter:
         """(position (3,), velocity (3,), covariance (6, 6)) predicted to t."""
         x, P = self.predicted(t)
         return x[:3], x[3:], P
+
+
+@njit(cache=True)
+def cv_filter_step(x, P, z, dt, q, r):
+    """The same filter, per axis and without the gate, for the compiled simulator: one
+    predict (dt) and update on the fix z (3,), in place. x (3, 2): (p, v) per axis;
+    P (3, 3): (P_pp, P_pv, P_vv) per axis; an all-zero P starts the track on z (velocity
+    zero, std v0 = 3 m/s)."""
+    for a in range(3):
+        if P[a, 0] == 0.0 and P[a, 2] == 0.0:
+            x[a, 0] = z[a]
+            x[a, 1] = 0.0
+            P[a, 0] = r * r
+            P[a, 1] = 0.0
+            P[a, 2] = 9.0
+            continue
+        # predict
+        x[a, 0] += dt * x[a, 1]
+        pp = P[a, 0] + 2.0 * dt * P[a, 1] + dt * dt * P[a, 2] + q * dt ** 3 / 3.0
+        pv = P[a, 1] + dt * P[a, 2] + q * dt * dt / 2.0
+        vv = P[a, 2] + q * dt
+        # update
+        s = pp + r * r
+        k0 = pp / s
+        k1 = pv / s
+        e = z[a] - x[a, 0]
+        x[a, 0] += k0 * e
+        x[a, 1] += k1 * e
+        P[a, 0] = (1.0 - k0) * pp
+        P[a, 1] = (1.0 - k0) * pv
+        P[a, 2] = vv - k1 * pv

@@ -1,35 +1,74 @@
-"""Simulated vehicle: velocity-commanded point mass with a PX4-like velocity response.
+"""Simulated vehicle: PX4's offboard velocity response, with its transport delay.
 
 One implementation serves two callers: the embedded swarm simulator steps N vehicles
 inside numba loops (`vehicle_step`, callable from other njit code) and the simulated
 MAVLink vehicle steps one from Python (`VehicleModel`, a thin wrapper of the same kernel).
+The mission step runs it too, to predict its vehicles over their delay
+(mission/predict.py). Replaying recorded commands through it and fitting it to flights:
+mission/vehicle_fit.py.
 
-Model, per axis, read as PX4's velocity PI loop flying an airframe with linear drag
-(c: velocity command, v: velocity, w: wind = air velocity, b: integrator state in m/s,
-a: acceleration; constants tau, deficit d, t_int, lag; horizontal and vertical sets):
+Model, per axis: PX4's velocity PID (MPC_*_VEL_*_ACC) flying SIH's linear-drag point
+mass, behind a dead time (c: velocity command, v: velocity, i.e. the EKF velocity PX4
+regulates and the ground station sees, w: wind = air velocity, I: PX4's integrator,
+f: thrust acceleration, r = f'; fitted to PX4 SIH by benchmarks/fit_vehicle.py):
 
-    a_target = ((1 - d) c + b - v) / tau + (d / tau) w     fast lag, steady deficit d c
-    a'       = (a_target - a) / lag                         attitude / thrust lag
-    v'       = a
-    b'       = (c - v) / t_int                              deficit integrates out slowly
+    c_d(t) = c(t - delay)                           dead time (delay_h, delay_v)
+    u      = kp (c_d - v) + I - kd a                PX4's PID, D on the measured acceleration
+    horizontal:
+      |u_xy| <= a_h_max                             tilt / thrust bound (norm), with PX4's
+      I'   = ki ((c_d - v) - (2 / kp) (u_raw - u))  tracking anti-windup
+      r'   = (att_p (u - f) - r) / att_tau          attitude P loop + rate-loop lag: 2nd
+      f'   = r                                      order, w^2 = att_p / att_tau
+    vertical:
+      -a_dn_max <= u_z <= a_up_max                  thrust limits; I_z frozen while they
+      I_z' = ki_v (c_d - v),  |I_z| <= g            bind and the error pushes on
+      f_z' = (u_z - f_z) / lag_v                    thrust lag
+    a      = gain f - drag (v - w),   v' = a        SIH's linear drag (SIH_KDV / SIH_MASS)
 
-Equivalent PX4 form: a = Kp (c - v) + I - kd (v - w) with Kp + kd = 1/tau, kd = d/tau,
-I = b/tau, Ki = 1/(tau t_int) (the lag is applied to the sum, drag included). After a
-stop the integrator still holds the drag compensation b, so the vehicle creeps on at
-v = b, which bleeds off with time constant t_int: the slow tail. Wind acts through the
-drag term only, so an axis with d = 0 (vertical, as fitted) ignores it. Bounds:
-|c| <= v_max (setpoint clamp), |a_target|, |a| <= a_max (3D norm), |v| <= v_max (3D
-norm, by metric projection, so |dv/dt| <= a_max still holds); the integrator is frozen
-while a bound is active (anti-windup).
+The command is clamped first as PX4 does: |c_xy| <= v_h_max, -v_dn_max <= c_z <= v_up_max
+(MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_DN / _UP). `gain` (1 for PX4 SIH) is the fraction of the
+commanded thrust acceleration the airframe realises (a robustness knob: PX4's integrator
+removes its steady effect, not its dynamic one). The effective horizontal dead time is
+delay_h + 1 / att_p (0.24 s fitted): a 3 m/s step shows almost nothing for 0.15 s,
+reaches 1.93 m/s after 1 s, 2.45 m/s after 4 s (PX4's P against the drag leaves a third
+of the command, its slow integrator removes that over ~7 s: 2.74 m/s after 9 s); at
+1 Hz the response has gain 0.24 and -155 deg against the held command (PX4 SIH: 0.26,
+-152 deg; the model before the delay: 0.15, -135 deg).
+Axes: any right-handed frame whose last axis (index 2) is up, e.g. the mission's ENU.
 
-Axes: any right-handed Cartesian frame whose last axis (index 2) is vertical, e.g. the
-mission's ENU world (z up). The PX4 log is NED: it is converted as (e, n, -d).
+Integration: sub-steps of at most SUBSTEP_FRACTION of the fastest time constant. In each,
+the delayed command is its exact mean over the sub-step (a command change inside a
+sub-step, which the delay makes the rule, is weighted by the time it is active), the PID
+output is held, the attitude rate and the thrust lag are exact for that, and the drag is
+exact for the sub-step's mean thrust acceleration. Results at dt 0.03 and 0.01 agree to
+1e-12 for commands held over a tick.
+
+State per vehicle (N_STATE float64; an all-zero row is valid: at rest, no integrator,
+commanded zero since ever):
+    [0:3]   I      velocity integrator (m/s^2)
+    [3:6]   a      acceleration at the end of the last step (m/s^2)
+    [6:9]   f      thrust acceleration (horizontal after the attitude loop, vertical
+                   after the thrust lag), m/s^2
+    [9:11]  r      horizontal thrust-acceleration rate (m/s^3)
+    [11]    clock  vehicle-local time (s)
+    [12]    nw     commands written into the delay line so far (a counter)
+    [13]    rh     delay-line entry active at clock - delay_h
+    [14]    rv     delay-line entry active at clock - delay_v
+    [15:]   ring   RING entries (t, c0, c1, c2): command c applies from local time t;
+                   entry j lives in slot j % RING. A command equal to the last one is not
+                   written again, so a caller stepping at 100 Hz while the command changes
+                   at 33 Hz uses one slot per change.
+RING = 64 covers any delay up to (RING - 2) * dt (0.62 s at dt = 0.01 s); if a delay
+outgrows it the oldest entries are dropped and the delay is cut short there (no crash).
+
+Long because the model's constants are declared settings with their PX4 names (60 lines)
+beside the one kernel they parameterise.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import astuple, dataclass
+from dataclasses import astuple, dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -40,68 +79,97 @@ __all__ = [
     "N_STATE",
     "VehicleModel",
     "VehicleParams",
-    "fit",
     "gust_init",
     "gust_step",
     "gust_step_noise",
-    "load_log",
-    "replay",
     "vehicle_init_state",
     "vehicle_step",
 ]
 
+G = 9.80665
+
 # Packed parameter layout (VehicleParams.packed()), read by the njit kernels.
-P_TAU_H, P_DEF_H, P_TINT_H, P_LAG_H = 0, 1, 2, 3
-P_TAU_V, P_DEF_V, P_TINT_V, P_LAG_V = 4, 5, 6, 7
-P_A_MAX, P_V_MAX = 8, 9
+(P_KP_H, P_KI_H, P_KD_H, P_DRAG_H, P_ATT_P, P_ATT_TAU, P_DELAY_H, P_A_H_MAX,
+ P_KP_V, P_KI_V, P_KD_V, P_DRAG_V, P_LAG_V, P_DELAY_V, P_A_UP_MAX, P_A_DN_MAX,
+ P_V_H_MAX, P_V_UP_MAX, P_V_DN_MAX, P_GAIN) = range(20)
+N_PARAMS = 20
 
-# State per vehicle: [b_x, b_y, b_z, a_x, a_y, a_z] (integrator m/s, acceleration m/s^2).
-N_STATE = 6
+# State layout (see the module doc).
+S_I, S_A, S_F, S_R = 0, 3, 6, 9
+S_CLOCK, S_NW, S_RH, S_RV, S_RING = 11, 12, 13, 14, 15
+RING = 64
+N_STATE = S_RING + 4 * RING
 
-# Sub-step length as a fraction of the fastest time constant: keeps the semi-implicit
-# update within 1 % of a step's size of a fine-step solution on the fitted parameters.
 SUBSTEP_FRACTION = 0.25
+T_PAST = -1.0e9  # time of the initial delay-line entry: "since ever"
 
 
 @dataclass(frozen=True)
 class VehicleParams(Settings):
-    """Constants of the velocity response; defaults = fit() on the PX4 SIH step log.
+    """Constants of the velocity response; defaults = benchmarks/fit_vehicle.py on the
+    PX4 SIH system-identification flight (EKF telemetry, PX4 clock; a_h_max on the
+    swarmcap capture flight, the only one that reaches it). Gains in PX4's units."""
 
-    Ranges: what a flyable multirotor could have. The log shows no vertical deficit and
-    no vertical tail; a_max is fitted (the log's large steps peak near it; the fit is
-    flat from 4.6 to 5.0 m/s^2); v_max, not reached by the log, is PX4's MPC_XY_VEL_MAX
-    default. Mission speed limits are the controllers' job.
-    """
-
-    tau_h: float = setting(0.548, unit="s", ge=0.01, le=10.0,
-                           doc="horizontal fast time constant")
-    deficit_h: float = setting(0.310, ge=0.0, le=0.95,
-                               doc="horizontal steady fraction missing before the "
-                                   "integrator removes it (drag / (Kp + drag))")
-    t_int_h: float = setting(10.0, unit="s", ge=0.1, le=math.inf, finite=False,
-                             doc="horizontal integration time of the deficit, the tail's "
-                                 "decay time (inf: no integrator)")
-    lag_h: float = setting(0.185, unit="s", ge=0.001, le=2.0,
-                           doc="horizontal attitude lag on the acceleration")
-    tau_v: float = setting(0.282, unit="s", ge=0.01, le=10.0,
-                           doc="vertical fast time constant")
-    deficit_v: float = setting(0.0, ge=0.0, le=0.95, doc="vertical steady deficit")
-    t_int_v: float = setting(10.1, unit="s", ge=0.1, le=math.inf, finite=False,
-                             doc="vertical integration time")
-    lag_v: float = setting(0.0392, unit="s", ge=0.001, le=2.0, doc="vertical thrust lag")
-    a_max: float = setting(4.73, unit="m/s^2", ge=0.1, le=100.0,
-                           doc="bound on the 3D acceleration")
-    v_max: float = setting(12.0, unit="m/s", ge=0.1, le=100.0,
-                           doc="bound on the 3D speed")
+    kp_h: float = setting(1.8, unit="1/s", gt=0, le=20.0,
+                          doc="horizontal velocity P (MPC_XY_VEL_P_ACC)")
+    ki_h: float = setting(0.4, unit="1/s^2", ge=0, le=20.0,
+                          doc="horizontal velocity I (MPC_XY_VEL_I_ACC)")
+    kd_h: float = setting(0.2, ge=0, le=5.0,
+                          doc="horizontal velocity D on the acceleration (MPC_XY_VEL_D_ACC)")
+    drag_h: float = setting(1.0256, unit="1/s", ge=0, le=10.0,
+                            doc="horizontal linear drag (SIH_KDV / SIH_MASS = 1)")
+    att_p: float = setting(4.969, unit="1/s", gt=0.1, le=100.0,
+                           doc="attitude P loop (MC_ROLL_P = 4): tilt follows in 1/att_p")
+    att_tau: float = setting(0.0705, unit="s", ge=0.002, le=1.0,
+                             doc="rate loop and motor lag behind the attitude loop")
+    delay_h: float = setting(0.0401, unit="s", ge=0, le=0.5,
+                             doc="horizontal dead time, command sent to PX4's controller")
+    a_h_max: float = setting(6.52, unit="m/s^2", gt=0.1, le=100.0,
+                             doc="bound on the horizontal thrust acceleration (tilt)")
+    kp_v: float = setting(4.0, unit="1/s", gt=0, le=40.0,
+                          doc="vertical velocity P (MPC_Z_VEL_P_ACC)")
+    ki_v: float = setting(3.93, unit="1/s^2", ge=0, le=40.0,
+                          doc="vertical velocity I (MPC_Z_VEL_I_ACC 2, with the hover-thrust "
+                              "estimator)")
+    kd_v: float = setting(0.0, ge=0, le=5.0,
+                          doc="vertical velocity D (MPC_Z_VEL_D_ACC)")
+    drag_v: float = setting(1.0, unit="1/s", ge=0, le=10.0, doc="vertical linear drag")
+    lag_v: float = setting(0.0409, unit="s", ge=0.002, le=1.0,
+                           doc="vertical thrust lag (SIH_T_TAU 0.05)")
+    delay_v: float = setting(0.0131, unit="s", ge=0, le=0.5, doc="vertical dead time")
+    a_up_max: float = setting(G, unit="m/s^2", gt=0, le=100.0,
+                              doc="upward thrust acceleration beyond hover (MPC_THR_MAX)")
+    a_dn_max: float = setting(0.76 * G, unit="m/s^2", gt=0, le=G,
+                              doc="downward thrust acceleration below hover (MPC_THR_MIN)")
+    v_h_max: float = setting(12.0, unit="m/s", gt=0, le=100.0,
+                             doc="horizontal command clamp (MPC_XY_VEL_MAX)")
+    v_up_max: float = setting(3.0, unit="m/s", gt=0, le=100.0,
+                              doc="climb command clamp (MPC_Z_VEL_MAX_UP)")
+    v_dn_max: float = setting(1.5, unit="m/s", gt=0, le=100.0,
+                              doc="descent command clamp (MPC_Z_VEL_MAX_DN)")
+    gain: float = setting(1.0, gt=0.05, le=5.0,
+                          doc="fraction of the commanded thrust acceleration realised")
 
     def packed(self) -> np.ndarray:
         """The constants as a float64 array in the P_* layout, for the njit kernels."""
         return np.array(astuple(self), dtype=np.float64)
 
     @classmethod
-    def from_packed(cls, p: np.ndarray) -> VehicleParams:
+    def from_packed(cls, p) -> VehicleParams:
         """Inverse of packed()."""
         return cls(*(float(x) for x in p))
+
+    def variant(self, lag: float = 1.0, delay: float = 0.0, gain: float = 1.0) -> VehicleParams:
+        """A perturbed vehicle for robustness runs: every lag (1/att_p, att_tau, lag_v)
+        times `lag`, `delay` s more dead time on every axis, the thrust gain times `gain`."""
+        return replace(self, att_p=self.att_p / lag, att_tau=self.att_tau * lag,
+                       lag_v=self.lag_v * lag, delay_h=self.delay_h + delay,
+                       delay_v=self.delay_v + delay, gain=self.gain * gain)
+
+    @property
+    def dead_time(self) -> float:
+        """Effective horizontal dead time (s): delay_h + 1 / att_p."""
+        return self.delay_h + 1.0 / self.att_p
 
 
 # ---------------------------------------------------------------------------- kernels
@@ -109,100 +177,168 @@ class VehicleParams(Settings):
 
 @njit(cache=True)
 def vehicle_init_state(vel, state, p):
-    """Set `state` (N, N_STATE) for steady flight at `vel` (N, 3): integrator holding
-    the drag compensation (b = deficit * v), zero acceleration."""
+    """Set `state` (N, N_STATE) for steady flight at `vel` (N, 3): integrator and thrust
+    holding the drag, zero acceleration, commanded `vel` since ever, clock 0."""
+    g = p[P_GAIN]
     for i in range(vel.shape[0]):
         for k in range(3):
-            d = p[P_DEF_V] if k == 2 else p[P_DEF_H]
-            state[i, k] = d * vel[i, k]
-            state[i, 3 + k] = 0.0
+            dr = p[P_DRAG_V] if k == 2 else p[P_DRAG_H]
+            state[i, S_I + k] = dr * vel[i, k] / g
+            state[i, S_A + k] = 0.0
+            state[i, S_F + k] = dr * vel[i, k] / g
+        state[i, S_R] = 0.0
+        state[i, S_R + 1] = 0.0
+        state[i, S_CLOCK] = 0.0
+        state[i, S_NW] = 1.0
+        state[i, S_RH] = 0.0
+        state[i, S_RV] = 0.0
+        state[i, S_RING] = T_PAST
+        for k in range(3):
+            state[i, S_RING + 1 + k] = vel[i, k]
+
+
+@njit(cache=True, inline="always")
+def _mean_delayed(state, i, r, nw, lo, hi, k0, k1, out):
+    """Mean over local time [lo, hi] of components k0..k1-1 of the delay line, from
+    entry r (active at lo) on; returns the entry active at hi."""
+    for k in range(k0, k1):
+        out[k] = 0.0
+    t = lo
+    while True:
+        base = S_RING + 4 * (r % RING)
+        tn = state[i, S_RING + 4 * ((r + 1) % RING)] if r + 1 < nw else math.inf
+        if tn > hi:
+            for k in range(k0, k1):
+                out[k] += state[i, base + 1 + k] * (hi - t)
+            break
+        if tn > t:
+            for k in range(k0, k1):
+                out[k] += state[i, base + 1 + k] * (tn - t)
+            t = tn
+        r += 1
+    inv = 1.0 / (hi - lo)
+    for k in range(k0, k1):
+        out[k] *= inv
+    return r
 
 
 @njit(cache=True)
 def vehicle_step(pos, vel, state, cmd, wind, dt, p):
-    """Advance N vehicles by dt in place.
-
-    pos, vel, cmd, wind: (N, 3) float64 (m, m/s; wind = air velocity); state: (N, 6);
-    p: VehicleParams.packed(). Sub-steps so that no sub-step exceeds SUBSTEP_FRACTION
-    of the fastest time constant. Returns nothing.
-    """
+    """Advance N vehicles by dt in place: cmd is held over [clock, clock + dt] and reaches
+    the controller delay_h (delay_v) later. pos, vel, cmd, wind: (N, 3) float64 (m, m/s;
+    wind = air velocity); state: (N, N_STATE); p: VehicleParams.packed(). Returns nothing."""
     if dt <= 0.0:
         return
-    a_max = p[P_A_MAX]
-    v_max = p[P_V_MAX]
-    h_max = SUBSTEP_FRACTION * min(min(p[P_TAU_H], p[P_TAU_V]), min(p[P_LAG_H], p[P_LAG_V]))
-    m = int(math.ceil(dt / h_max - 1e-9))
+    kph, kih, kdh, drh = p[P_KP_H], p[P_KI_H], p[P_KD_H], p[P_DRAG_H]
+    kpv, kiv, kdv, drv = p[P_KP_V], p[P_KI_V], p[P_KD_V], p[P_DRAG_V]
+    gn = p[P_GAIN]
+    tmin = min(min(p[P_ATT_TAU], p[P_LAG_V]), 1.0 / p[P_ATT_P])
+    tmin = min(tmin, 1.0 / (gn * kph / (1.0 + gn * kdh) + drh))
+    tmin = min(tmin, 1.0 / (gn * kpv / (1.0 + gn * kdv) + drv))
+    m = max(1, int(math.ceil(dt / (SUBSTEP_FRACTION * tmin) - 1e-9)))
     h = dt / m
-    # Per-axis coefficients (axes 0, 1 horizontal; axis 2 vertical).
-    itau_h = 1.0 / p[P_TAU_H]
-    itau_v = 1.0 / p[P_TAU_V]
-    g_h = 1.0 - p[P_DEF_H]
-    g_v = 1.0 - p[P_DEF_V]
-    kd_h = p[P_DEF_H] * itau_h
-    kd_v = p[P_DEF_V] * itau_v
-    ki_h = h / p[P_TINT_H]  # t_int = inf gives 0
-    ki_v = h / p[P_TINT_V]
-    al_h = 1.0 - math.exp(-h / p[P_LAG_H])  # exact lag update for a held target
-    al_v = 1.0 - math.exp(-h / p[P_LAG_V])
-    mu_h = al_h * p[P_LAG_H] / h  # weight of the initial a in the sub-step's mean a
-    mu_v = al_v * p[P_LAG_V] / h
+    arw = 2.0 / kph
+    katt = p[P_ATT_P]
+    ar = math.exp(-h / p[P_ATT_TAU])
+    mr = p[P_ATT_TAU] * (1.0 - ar) / h  # mean over the sub-step of the rate's decay
+    nr = p[P_ATT_TAU] * (1.0 - mr)  # ... and of its integral
+    av = math.exp(-h / p[P_LAG_V])
+    mv = p[P_LAG_V] * (1.0 - av) / h
+    bh = math.exp(-drh * h)
+    bv = math.exp(-drv * h)
+    gh = gn * ((1.0 - bh) / drh if drh > 0.0 else h)
+    gv = gn * ((1.0 - bv) / drv if drv > 0.0 else h)
+    ahmax, aup, adn = p[P_A_H_MAX], p[P_A_UP_MAX], p[P_A_DN_MAX]
+    dly_h, dly_v = p[P_DELAY_H], p[P_DELAY_V]
+    vhm, vum, vdm = p[P_V_H_MAX], p[P_V_UP_MAX], p[P_V_DN_MAX]
+    cd = np.empty(3)
     for i in range(pos.shape[0]):
+        # Clamp the command as PX4 does and write it into the delay line.
         c0, c1, c2 = cmd[i, 0], cmd[i, 1], cmd[i, 2]
-        cn = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
-        if cn > v_max:
-            s = v_max / cn
-            c0, c1, c2 = c0 * s, c1 * s, c2 * s
-        w0, w1, w2 = wind[i, 0], wind[i, 1], wind[i, 2]
-        v0, v1, v2 = vel[i, 0], vel[i, 1], vel[i, 2]
-        b0, b1, b2 = state[i, 0], state[i, 1], state[i, 2]
-        a0, a1, a2 = state[i, 3], state[i, 4], state[i, 5]
+        ch = math.sqrt(c0 * c0 + c1 * c1)
+        if ch > vhm:
+            s = vhm / ch
+            c0, c1 = c0 * s, c1 * s
+        c2 = min(max(c2, -vdm), vum)
+        t0 = state[i, S_CLOCK]
+        nw = int(state[i, S_NW])
+        if nw == 0:  # a zeroed state: commanded zero since ever
+            state[i, S_RING] = T_PAST
+            nw = 1
+        last = S_RING + 4 * ((nw - 1) % RING)
+        if c0 != state[i, last + 1] or c1 != state[i, last + 2] or c2 != state[i, last + 3]:
+            slot = S_RING + 4 * (nw % RING)
+            state[i, slot] = t0
+            state[i, slot + 1] = c0
+            state[i, slot + 2] = c1
+            state[i, slot + 3] = c2
+            nw += 1
+        state[i, S_NW] = nw
+        rh = max(int(state[i, S_RH]), nw - RING)
+        rv = max(int(state[i, S_RV]), nw - RING)
         x0, x1, x2 = pos[i, 0], pos[i, 1], pos[i, 2]
-        for _ in range(m):
-            t0 = (g_h * c0 + b0 - v0) * itau_h + kd_h * w0
-            t1 = (g_h * c1 + b1 - v1) * itau_h + kd_h * w1
-            t2 = (g_v * c2 + b2 - v2) * itau_v + kd_v * w2
-            sat = False
-            tn = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-            if tn > a_max:
-                s = a_max / tn
-                t0, t1, t2 = t0 * s, t1 * s, t2 * s
-                sat = True
-            # Exact for a target held over the sub-step: a relaxes exponentially, and
-            # v gains the mean of a over the sub-step. Both mix a and the target per axis
-            # (different weights horizontally and vertically), so are re-bounded.
-            m0 = t0 + (a0 - t0) * mu_h
-            m1 = t1 + (a1 - t1) * mu_h
-            m2 = t2 + (a2 - t2) * mu_v
-            mn = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
-            if mn > a_max:
-                s = a_max / mn
-                m0, m1, m2 = m0 * s, m1 * s, m2 * s
-                sat = True
-            a0 += al_h * (t0 - a0)
-            a1 += al_h * (t1 - a1)
-            a2 += al_v * (t2 - a2)
-            an = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-            if an > a_max:
-                s = a_max / an
-                a0, a1, a2 = a0 * s, a1 * s, a2 * s
-            n0, n1, n2 = v0 + m0 * h, v1 + m1 * h, v2 + m2 * h
-            vn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-            if vn > v_max:
-                s = v_max / vn
-                n0, n1, n2 = n0 * s, n1 * s, n2 * s
-                sat = True
-            if not sat:
-                b0 += ki_h * (c0 - v0)
-                b1 += ki_h * (c1 - v1)
-                b2 += ki_v * (c2 - v2)
+        v0, v1, v2 = vel[i, 0], vel[i, 1], vel[i, 2]
+        w0, w1, w2 = wind[i, 0], wind[i, 1], wind[i, 2]
+        i0, i1, i2 = state[i, S_I], state[i, S_I + 1], state[i, S_I + 2]
+        f0, f1, f2 = state[i, S_F], state[i, S_F + 1], state[i, S_F + 2]
+        r0, r1 = state[i, S_R], state[i, S_R + 1]
+        for j in range(m):
+            s0 = t0 + j * h
+            rh = _mean_delayed(state, i, rh, nw, s0 - dly_h, s0 + h - dly_h, 0, 2, cd)
+            rv = _mean_delayed(state, i, rv, nw, s0 - dly_v, s0 + h - dly_v, 2, 3, cd)
+            # PX4's velocity PID, D on the measured acceleration.
+            e0, e1, e2 = cd[0] - v0, cd[1] - v1, cd[2] - v2
+            u0 = kph * e0 + i0 - kdh * (gn * f0 - drh * (v0 - w0))
+            u1 = kph * e1 + i1 - kdh * (gn * f1 - drh * (v1 - w1))
+            u2 = kpv * e2 + i2 - kdv * (gn * f2 - drv * (v2 - w2))
+            # Horizontal bound, with PX4's tracking anti-windup.
+            un = math.sqrt(u0 * u0 + u1 * u1)
+            if un > ahmax:
+                s = ahmax / un
+                e0 -= arw * (u0 - u0 * s)
+                e1 -= arw * (u1 - u1 * s)
+                u0, u1 = u0 * s, u1 * s
+            # Thrust limits, the integrator frozen while pushing into them.
+            if u2 > aup:
+                u2 = aup
+                e2 = min(e2, 0.0)
+            elif u2 < -adn:
+                u2 = -adn
+                e2 = max(e2, 0.0)
+            i0 += kih * e0 * h
+            i1 += kih * e1 * h
+            i2 = min(max(i2 + kiv * e2 * h, -G), G)
+            # Attitude: rate setpoint att_p (u - f), the rate follows with att_tau.
+            q0 = katt * (u0 - f0)
+            q1 = katt * (u1 - f1)
+            fm0 = f0 + 0.5 * h * q0 + (r0 - q0) * nr
+            fm1 = f1 + 0.5 * h * q1 + (r1 - q1) * nr
+            f0 += h * (q0 + (r0 - q0) * mr)
+            f1 += h * (q1 + (r1 - q1) * mr)
+            r0 = q0 + (r0 - q0) * ar
+            r1 = q1 + (r1 - q1) * ar
+            # Vertical thrust lag.
+            fm2 = u2 + (f2 - u2) * mv
+            f2 = u2 + (f2 - u2) * av
+            # Drag, exact for the sub-step's mean thrust acceleration.
+            n0 = bh * v0 + (1.0 - bh) * w0 + gh * fm0
+            n1 = bh * v1 + (1.0 - bh) * w1 + gh * fm1
+            n2 = bv * v2 + (1.0 - bv) * w2 + gv * fm2
             x0 += 0.5 * (v0 + n0) * h
             x1 += 0.5 * (v1 + n1) * h
             x2 += 0.5 * (v2 + n2) * h
             v0, v1, v2 = n0, n1, n2
         pos[i, 0], pos[i, 1], pos[i, 2] = x0, x1, x2
         vel[i, 0], vel[i, 1], vel[i, 2] = v0, v1, v2
-        state[i, 0], state[i, 1], state[i, 2] = b0, b1, b2
-        state[i, 3], state[i, 4], state[i, 5] = a0, a1, a2
+        state[i, S_I], state[i, S_I + 1], state[i, S_I + 2] = i0, i1, i2
+        state[i, S_F], state[i, S_F + 1], state[i, S_F + 2] = f0, f1, f2
+        state[i, S_R], state[i, S_R + 1] = r0, r1
+        state[i, S_A] = gn * f0 - drh * (v0 - w0)
+        state[i, S_A + 1] = gn * f1 - drh * (v1 - w1)
+        state[i, S_A + 2] = gn * f2 - drv * (v2 - w2)
+        state[i, S_CLOCK] = t0 + dt
+        state[i, S_RH] = rh
+        state[i, S_RV] = rv
 
 
 @njit(cache=True)
@@ -244,7 +380,8 @@ class VehicleModel:
     """N vehicles stepped from Python (the simulated MAVLink vehicle); wraps vehicle_step.
 
     Attributes pos, vel: (n, 3) float64 in the caller's frame (last axis vertical);
-    state: (n, N_STATE). Commands and wind may be (3,) when n == 1 or (n, 3).
+    state: (n, N_STATE) (an all-zero row: at rest). Commands and wind may be (3,) when
+    n == 1 or (n, 3).
     """
 
     def __init__(self, params: VehicleParams | None = None, n: int = 1) -> None:
@@ -270,103 +407,21 @@ class VehicleModel:
         """Place the vehicles at pos, in steady flight at vel (default hover)."""
         self.pos = self._as_n3(pos, "pos").copy()
         self.vel = np.zeros((self.n, 3)) if vel is None else self._as_n3(vel, "vel").copy()
-        speed = np.linalg.norm(self.vel, axis=1)
-        if np.any(speed > self.params.v_max):
-            raise ValueError(f"reset speed {speed.max():.3g} m/s exceeds v_max")
+        p = self.params
+        if (np.any(np.hypot(self.vel[:, 0], self.vel[:, 1]) > p.v_h_max)
+                or np.any(self.vel[:, 2] > p.v_up_max) or np.any(self.vel[:, 2] < -p.v_dn_max)):
+            raise ValueError("reset velocity exceeds the vehicle's command clamps "
+                             f"(v_h_max {p.v_h_max}, v_up_max {p.v_up_max}, "
+                             f"v_dn_max {p.v_dn_max})")
         vehicle_init_state(self.vel, self.state, self._p)
 
     def step(self, cmd, dt: float, wind=None) -> None:
         """Advance by dt (s) under velocity command cmd (m/s) and optional wind (m/s)."""
         w = self._zero_wind if wind is None else self._as_n3(wind, "wind")
-        vehicle_step(self.pos, self.vel, self.state, self._as_n3(cmd, "cmd"), w, float(dt), self._p)
+        vehicle_step(self.pos, self.vel, self.state, self._as_n3(cmd, "cmd"), w, float(dt),
+                     self._p)
 
     @property
     def acc(self) -> np.ndarray:
         """Current acceleration (n, 3), m/s^2."""
-        return self.state[:, 3:6].copy()
-
-
-# ------------------------------------------------------------------------ calibration
-
-
-def load_log(csv_path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Read a PX4 velocity-step log (t_s, cmd_vn..vd, vn..vd, ...) as (t, cmd, vel),
-    with cmd and vel converted from NED to the model's ENU axes (e, n, -d)."""
-    d = np.genfromtxt(csv_path, delimiter=",", names=True)
-    cmd = np.column_stack([d["cmd_ve"], d["cmd_vn"], -d["cmd_vd"]])
-    vel = np.column_stack([d["ve"], d["vn"], -d["vd"]])
-    return np.asarray(d["t_s"], dtype=np.float64), cmd, vel
-
-
-@njit(cache=True)
-def _replay(t, cmd, vel0, p):
-    n = t.shape[0]
-    out = np.empty((n, 3))
-    pos = np.zeros((1, 3))
-    vel = vel0.reshape(1, 3).copy()
-    state = np.zeros((1, N_STATE))
-    vehicle_init_state(vel, state, p)
-    wind = np.zeros((1, 3))
-    c = np.empty((1, 3))
-    out[0] = vel[0]
-    for k in range(1, n):
-        c[0] = cmd[k - 1]  # zero-order hold of the logged setpoint
-        vehicle_step(pos, vel, state, c, wind, t[k] - t[k - 1], p)
-        out[k] = vel[0]
-    return out
-
-
-def replay(params: VehicleParams, t, cmd, vel0=None) -> np.ndarray:
-    """Velocities (len(t), 3) of one model vehicle flown by the logged commands
-    (held between samples), starting in steady flight at vel0 (default rest)."""
-    v0 = np.zeros(3) if vel0 is None else np.asarray(vel0, dtype=np.float64)
-    return _replay(
-        np.asarray(t, dtype=np.float64), np.ascontiguousarray(cmd, np.float64), v0, params.packed()
-    )
-
-
-def _fit_group(t, cmd, vel, p, idx, axes, starts):
-    """Fit p[idx] (tau, deficit, 1/t_int, lag of one axis group, optionally a_max) to the
-    logged velocity on `axes`; best of several starts (the vertical leg is short and its
-    cost has two shallow basins). Returns the updated packed params."""
-    from scipy.optimize import least_squares
-
-    lo = np.array([0.02, 0.0, 0.0, 0.005, 1.0])[: len(idx)]
-    hi = np.array([5.0, 0.9, 5.0, 1.0, 30.0])[: len(idx)]
-
-    def packed(x):
-        q = p.copy()
-        q[idx] = x
-        q[idx[2]] = 1.0 / x[2] if x[2] > 1e-9 else np.inf
-        return q
-
-    def residual(x):
-        return (_replay(t, cmd, vel[0], packed(x))[:, axes] - vel[:, axes]).ravel()
-
-    best = None
-    for x0 in starts:
-        r = least_squares(residual, np.asarray(x0, float), bounds=(lo, hi), x_scale="jac")
-        if best is None or r.cost < best.cost:
-            best = r
-    return packed(best.x)
-
-
-def fit(csv_path, base: VehicleParams | None = None) -> VehicleParams:
-    """Least-squares fit of the response constants to a PX4 velocity-step log.
-
-    Replays the logged commands (from the first logged velocity) and matches the logged
-    velocities: the vertical constants on the vertical axis, then the horizontal ones
-    and a_max on the two horizontal axes (the model decouples the groups while a_max
-    does not bind). t_int is fitted as its inverse, so "no integrator" (inf) is reachable. a_max
-    is started where it binds (a_max above the log's peak has no gradient); v_max,
-    which the log does not reach, is kept from `base`.
-    """
-    base = base if base is not None else VehicleParams()
-    t, cmd, vel = load_log(csv_path)
-    p = base.packed()
-    hor = [P_TAU_H, P_DEF_H, P_TINT_H, P_LAG_H, P_A_MAX]
-    ver = [P_TAU_V, P_DEF_V, P_TINT_V, P_LAG_V]
-    starts = ([0.3, 0.02, 0.1, 0.05], [0.3, 0.3, 1.0, 0.05])
-    p = _fit_group(t, cmd, vel, p, ver, [2], starts)
-    p = _fit_group(t, cmd, vel, p, hor, [0, 1], [[0.5, 0.3, 0.1, 0.15, 5.0]])
-    return VehicleParams.from_packed(p)
+        return self.state[:, S_A:S_A + 3].copy()

@@ -18,17 +18,11 @@ from mission.declare import Settings, setting
 from mission.vehicle import VehicleParams
 from sitl.faults import Faults
 from sitl.params import ParamStore
+from sitl.ports import PX4_BASE_PORT, offboard_port
 from sitl.telemetry import STREAMS
 
 __all__ = ["PX4_BASE_PORT", "VehicleSpec", "offboard_port", "px4_specs"]
 
-PX4_BASE_PORT = 14540  # PX4 SITL instance 0's offboard API port
-SHARED_FROM = 10  # PX4: instances >= 10 share the last offboard port, base + 9
-
-
-def offboard_port(instance: int, base: int = PX4_BASE_PORT) -> int:
-    """The ground station's port PX4 SITL instance `instance` sends to."""
-    return base + min(instance, SHARED_FROM - 1)
 
 
 @dataclass(frozen=True)

@@ -36,12 +36,12 @@ def recorded_flight(tmp_path_factory) -> tuple[Path, dict]:
 
     from conftest_sitl import free_udp_ports
 
-    from gcs.cli.run import fly, sim_layout
+    from gcs.cli.run import FlyOptions, fly, sim_layout
     from sitl.swarm import SimSwarm
 
     path = tmp_path_factory.mktemp("recording") / "flight.mcap"
     cfg, specs = sim_layout(3, ports=free_udp_ports(4))
     with SimSwarm(specs):
-        summary = asyncio.run(fly(cfg, 14.0, headless=True, log=None, record=path,
-                                  command="pytest"))
+        summary = asyncio.run(fly(cfg, FlyOptions(duration=14.0, record=path,
+                                                  command="pytest"), log=None))
     return path, summary

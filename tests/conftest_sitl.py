@@ -7,7 +7,9 @@ Imported by tests/test_sitl*.py (pytest puts tests/ on sys.path). Everything tal
 from __future__ import annotations
 
 import asyncio
+import os
 import socket
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager, closing
@@ -45,6 +47,29 @@ def free_udp_ports(n: int) -> list[int]:
         for s in socks:
             with closing(s):
                 pass
+
+
+_BASES = iter(range(20000 + (os.getpid() % 50) * 400, 60000, 97))
+_BASES_LOCK = threading.Lock()
+
+
+def free_base_port(n: int) -> int:
+    """A PX4 SITL base port for n vehicles (`swarmcap sim/sitl --base-port`): base..base+n
+    (the ground station's) and base+40..base+40+n (the vehicles') free on 127.0.0.1, never
+    the same twice in this process (flights start side by side)."""
+    with _BASES_LOCK:
+        for base in _BASES:
+            ok = True
+            for p in [*range(base, base + n), *range(base + 40, base + 40 + n)]:
+                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+                    try:
+                        sock.bind(("127.0.0.1", p))
+                    except OSError:
+                        ok = False
+                        break
+            if ok:
+                return base
+    raise RuntimeError("no free ports")
 
 
 @dataclass

@@ -14,8 +14,18 @@ def test_help_lists_every_subcommand(capsys):
         main(["--help"])
     assert e.value.code == 0
     out = capsys.readouterr().out
-    for name in ("sim", "fly", "sitl", "px4", "eval", "bench"):
+    for name in ("sim", "fly", "sitl", "px4", "eval", "replay", "report", "bench", "fit"):
         assert f"    {name} " in out
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--method", "magic"], "--method 'magic': unknown"),
+    (["--target", "teleport"], "target.strategy = 'teleport'"),
+])
+def test_sim_refuses_an_unknown_method_or_target_before_flying(capsys, argv, words):
+    assert main(["sim", "--headless", "--duration", "1", "--no-record", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert words in err and len(err.splitlines()) == 1
 
 
 def test_bench_json_rows(capsys):

@@ -61,3 +61,29 @@ def test_straight_runner_turns_at_the_walls_and_scripted_visits_waypoints():
     track, _, _, _, _ = _run("scripted", seconds=40.0, waypoints=wps)
     for w in wps:
         assert np.linalg.norm(track - w, axis=1).min() < 0.6
+
+
+def test_game_target_flies_its_own_capability_whatever_the_pursuers_method():
+    """The game target's command depends on its own accel_time and a_max, not the
+    pursuers' (issue 15: under `paper`, accel_time 0.03 s, it barely moved)."""
+    tpos = np.array([0.0, 0.0, 3.0])
+    pos = np.array([[-3.0, 0.0, 3.0]])
+    vel = np.array([[1.0, 0.0, 0.0]])
+    outs = []
+    from mission.methods import variant_params
+
+    for method in ("swarmcap", "paper"):
+        p = variant_params(method, {"target": {"strategy": "game"}})
+        assert method != "paper" or p.game.accel_time == 0.03
+        out = np.zeros(3)
+        evader_command(p.kernel(), target_kernel(p.target), tpos, np.zeros(3), pos, vel,
+                       np.ones(1, bool), waypoint_array(p.target), np.zeros(2), out)
+        outs.append(out.copy())
+    np.testing.assert_allclose(outs[0], outs[1], atol=1e-12)
+    assert outs[0][0] > 0.1 and abs(outs[0][1]) < 1e-9  # straight away from the pursuer
+    slow = MissionParams().replace(target={"strategy": "game", "a_max": 0.5})
+    out = np.zeros(3)
+    evader_command(slow.kernel(), target_kernel(slow.target), tpos, np.zeros(3), pos, vel,
+                   np.ones(1, bool), waypoint_array(slow.target), np.zeros(2), out)
+    # a_e is bounded by the target's own a_max: |cmd - v| <= a_max accel_time
+    assert np.linalg.norm(out) <= 0.5 * slow.target.accel_time + 1e-9

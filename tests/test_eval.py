@@ -78,3 +78,47 @@ def test_config_overrides_only_what_it_sets(tmp_path):
     assert p.pipeline.spacing == "paper" and p.assignment == "greedy"  # the variant's own
     f.write_text("[pipeline]\nr_x = 5.0\n")
     assert main(["eval", "--config", str(f), "--episodes", "1"]) == 2
+
+
+def test_robustness_table_has_a_row_for_every_target_vehicle_and_size(capsys):
+    from gcs.analysis.robustness import KEYS, TARGETS, VEHICLES
+
+    rows = json.loads(_robust(capsys, "--json"))
+    assert len(rows) == len(TARGETS) * len(VEHICLES)
+    assert {(r["target"], r["vehicle"]) for r in rows} == {
+        (t, v) for t in TARGETS for v, _ in VEHICLES}
+    for r in rows:
+        assert set(KEYS) <= set(r) and r["n"] == 4
+        assert r["target_speed_mean_mps"] > 0.3  # every target really runs
+    held = [r for r in rows if r["success_rate"] == 1.0]
+    assert held and all(0 <= r["ring_wobble_rms_m"] < 0.5 for r in held)
+    text = _robust(capsys)
+    assert "wobble (m)" in text and "delay +60 ms" in text and "target v (m/s)" in text
+
+
+def _robust(capsys, *extra):
+    assert main(["eval", "--robustness", "--episodes", "1", "--pursuers", "4", "--hold", "4",
+                 "--workers", "1", "--seed", "2", *extra]) == 0
+    return capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--robustness", "--method", "swarmcap", "paper"], "--robustness: one method at a time"),
+    (["--vehicle", "/nonexistent/vehicle.toml"], "--vehicle:"),
+    (["--hold", "-1"], "--hold -1.0: must be"),
+])
+def test_robustness_arguments_are_checked(capsys, argv, words):
+    assert main(["eval", "--episodes", "1", "--workers", "1", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert words in err and len(err.splitlines()) == 1
+
+
+def test_eval_flies_a_fitted_vehicle_file(tmp_path, capsys):
+    from gcs.analysis.fit import vehicle_toml
+    from mission.vehicle import VehicleParams
+
+    f = tmp_path / "vehicle.toml"
+    f.write_text(vehicle_toml(VehicleParams().variant(delay=0.05), "test"))
+    out = _json(capsys, "--episodes", "2", "--workers", "1", "--vehicle", str(f))
+    assert out["methods"]["swarmcap"]["episodes"] == 2
+    assert out["methods"]["swarmcap"]["target_speed_mean_mps"] > 0

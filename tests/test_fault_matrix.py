@@ -13,18 +13,16 @@ shows the vehicles airborne in Offboard.
 from __future__ import annotations
 
 import json
-import os
 import signal
-import socket
 import subprocess
 import sys
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+from conftest_sitl import free_base_port
 
 from gcs.config import load_config
 from gcs.log.reader import read_recording
@@ -67,26 +65,6 @@ class Result:
     seconds: float = 0.0
 
 
-_BASES = iter(range(20000 + (os.getpid() % 50) * 400, 60000, 97))
-_BASES_LOCK = threading.Lock()
-
-
-def _free_base(n: int) -> int:
-    """A base port with base..base+n and base+40..base+40+n free on 127.0.0.1, never the
-    same twice (flights start side by side)."""
-    with _BASES_LOCK:
-        for base in _BASES:
-            ok = True
-            for p in [*range(base, base + n), *range(base + 40, base + 40 + n)]:
-                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-                    try:
-                        sock.bind(("127.0.0.1", p))
-                    except OSError:
-                        ok = False
-                        break
-            if ok:
-                return base
-    raise RuntimeError("no free ports")
 
 
 def _states(path: Path) -> list[dict]:
@@ -161,7 +139,7 @@ def _fly(sc: Scenario, cfg: Path, rec: Path, tmp: Path, states: Path, sitl,
 def run(sc: Scenario, tmp: Path) -> Result:
     t0 = time.monotonic()
     tmp.mkdir(parents=True, exist_ok=True)
-    base = _free_base(sc.vehicles)
+    base = free_base_port(sc.vehicles)
     cfg, states = tmp / "swarm.toml", tmp / "states.jsonl"
     sitl = subprocess.Popen(
         [*SWARMCAP, "sitl", "--vehicles", str(sc.vehicles), "--base-port", str(base),

@@ -4,6 +4,7 @@ simulated vehicles (PX4's parameter protocol through MAVSDK's param plugin)."""
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 
 import pytest
 from conftest_sitl import free_udp_ports
@@ -11,7 +12,7 @@ from conftest_sitl import free_udp_ports
 from gcs.cli.run import sim_layout
 from gcs.config import MocapConfig
 from gcs.flight.ekf import EV_HPOS, EV_VEL, EV_VPOS, EV_YAW, mocap_rules
-from gcs.flight.link import connect
+from gcs.flight.link import close_all, connect
 from gcs.flight.px4params import ParamRule, check_vehicles
 from sitl.swarm import SimSwarm
 
@@ -35,11 +36,11 @@ def test_mismatches_reported_then_fixed_on_simulated_vehicles():
     cfg, specs = sim_layout(1, ports=ports)
     # c1 as it boots (GPS, baro height, no vision); the target already set for vision.
     vision = {"EKF2_GPS_CTRL": 0, "EKF2_EV_CTRL": 11, "EKF2_HGT_REF": 3, "EKF2_EV_DELAY": 20.0}
-    specs[1] = type(specs[1])(**{**specs[1].__dict__, "params": vision})
+    specs[1] = dataclasses.replace(specs[1], params={**specs[1].params, **vision})
     rules = mocap_rules(MocapConfig(system="sim", latency=0.02))
 
     async def go():
-        gcs, links = await connect(cfg)
+        instances, links = await connect(cfg)
         try:
             found = await check_vehicles(links, rules)
             assert {m.vehicle for m in found} == {"c1"}
@@ -55,9 +56,7 @@ def test_mismatches_reported_then_fixed_on_simulated_vehicles():
             (m,) = await check_vehicles(links, bad, names={"c1"})
             assert m.value is None and "cannot read" in m.text()
         finally:
-            for v in links.values():
-                v.close()
-            gcs.destroy()
+            await close_all(instances, links)
 
     with SimSwarm(specs) as swarm:
         asyncio.run(go())

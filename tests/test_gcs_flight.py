@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from conftest_sitl import Watch, airborne, free_udp_ports
+from conftest_sitl import Watch, airborne, free_base_port, free_udp_ports
 from mavsdk.plugins.telemetry import FlightMode
 
 from gcs.cli.run import sim_layout
@@ -132,8 +132,9 @@ def test_ctrl_c_lands_all_and_waits_for_disarm(tmp_path):
            "PYTHONPATH": os.pathsep.join([str(Path(__file__).parents[1]),
                                           os.environ.get("PYTHONPATH", "")])}
     p = subprocess.Popen([sys.executable, "-m", "gcs.cli", "sim", "--pursuers", "2",
-                          "--headless"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         text=True, env=env, cwd=tmp_path)
+                          "--headless", "--base-port", str(free_base_port(3))],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+                         cwd=tmp_path)
     lines = []
     deadline = time.monotonic() + 60
     for line in p.stdout:

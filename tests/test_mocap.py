@@ -1,5 +1,6 @@
 """gcs.flight.mocap without vehicles: libmotioncapture's mock backend, known poses in both axis
-conventions, stale/lost detection and its safe action, outlier rejection, the send rate."""
+conventions, stale/lost detection and its safe action (gcs.flight.mocap_health), outlier
+rejection, the send rate."""
 
 from __future__ import annotations
 
@@ -12,7 +13,9 @@ import numpy as np
 import pytest
 
 from gcs.config import ConfigError, MocapConfig, from_dict
-from gcs.flight.mocap import MocapError, MocapFusion, open_source, pose_covariance
+from gcs.flight.mocap import MocapFusion
+from gcs.flight.mocap_health import MocapHealth
+from gcs.flight.mocap_io import MocapError, open_source, pose_covariance
 from mission.frames import (
     enu_to_mocap,
     euler_from_quat_ned,
@@ -132,53 +135,62 @@ def test_missing_body_unseen_then_stale_then_lost():
     assert f.preflight(["c1"], t0 + 0.6)[0] == ("c1", "mocap body 'c1' unseen 0.6 s")
 
 
-class FakeFlight:
-    def __init__(self, names) -> None:
-        self.events: list[tuple[str, str]] = []
-        self.faulted: set[str] = set()
-        self.mode = "flying"
-        self.calls: list[str] = []
-        self.links = {n: SimpleNamespace(name=n, send_velocity=lambda v, n=n: self.calls.append(
-            f"{n} zero"), action=SimpleNamespace(hold=self._cmd(n, "hold"),
-                                                 land=self._cmd(n, "land")))
-            for n in names}
+class FakeLink:
+    """What the flight commands of a vehicle, recorded (no MAVSDK)."""
 
-    def _cmd(self, name, what):
-        async def call():
-            self.calls.append(f"{name} {what}")
-        return call
+    def __init__(self, name, calls) -> None:
+        self.name, self.calls = name, calls
 
-    def _flown(self):
-        return list(self.links.values())
+    def send_velocity(self, v) -> None:
+        self.calls.append(f"{self.name} zero" if not np.any(v) else f"{self.name} move")
 
-    def event(self, kind, text) -> None:
-        self.events.append((kind, text))
+    async def hold(self) -> None:
+        self.calls.append(f"{self.name} hold")
+
+    async def land(self) -> None:
+        self.calls.append(f"{self.name} land")
 
 
 @pytest.mark.parametrize("action", ["hold", "land"])
 def test_lost_body_holds_or_lands_that_vehicle_only(action):
-    cfg = MocapConfig(system="mock", mock_bodies="x", lost_action=action)
-    f = MocapFusion(cfg, None, {"c1": "c1", "c2": "c2"})
-    flight = FakeFlight(["c1", "c2"])
+    """The health observer turns c1's lost body into the flight's fault: c1 (only) gets
+    zero velocity and the configured action, and leaves the mission."""
+    from gcs.cli.run import sim_layout
+    from gcs.flight.lifecycle import Flight
+    from gcs.flight.modes import Mode
+
+    cfg, _ = sim_layout(2, ports=[1, 2, 3])
+    mocap = MocapConfig(system="mock", mock_bodies="x", lost_action=action)
+    f = MocapFusion(mocap, None, {"c1": "c1", "c2": "c2"})
+    calls: list[str] = []
 
     async def go():
+        links = {n: FakeLink(n, calls) for n in ("c1", "c2", "target")}
+        flight = Flight(cfg, links, log=None)
+        for mode in (Mode.ARMING, Mode.TAKEOFF, Mode.OFFBOARD, Mode.FLYING):
+            assert flight.machine.to(mode)
+        health = MocapHealth(f, flight)
         for k in range(80):  # c1 vanishes after frame 10; c2 stays
             t = k * 0.01
             bodies = {"c2": body("c2", (1, 0, 1), (1, 0, 0, 0))}
             if k < 10:
                 bodies["c1"] = body("c1", (0, 0, 1), (1, 0, 0, 0))
             f.process(t, bodies)
-            f.tick(flight, t)
+            health.check(t)
             await asyncio.sleep(0)
         await asyncio.sleep(0.01)
+        return flight
 
-    asyncio.run(go())
-    assert flight.faulted == {"c1"}
-    assert flight.calls == ["c1 zero", f"c1 {action}"]
-    texts = [t for k, t in flight.events if k == "fault"]
+    flight = asyncio.run(go())
+    assert flight.faulted == {"c1": "mocap lost"}
+    assert calls == ["c1 zero", f"c1 {action}"]
+    texts = [e.text for e in flight.events if e.kind == "fault"]
     assert any("c1 stale" in t for t in texts)
     assert any("c1 lost" in t and f"{action} c1" in t for t in texts)
     assert not any("c2" in t for t in texts)
+    # the vehicle left the mission: the others fly on
+    assert flight.flown_names() == ["c1", "c2", "target"]
+    assert not flight.control.in_mission("c1") and flight.control.in_mission("c2")
 
 
 def test_outliers_rejected_and_reacquisition_after_lost_resets():
@@ -283,7 +295,7 @@ def test_sources_and_config():
         ({}, "vehicle[1]: a target without url and system_id needs a [mocap] table"),
         ({"mocap": {"system": "kinect"}}, "mocap.system = 'kinect': must be one of"),
         ({"mocap": {"system": "vicon"}}, "mocap.host: missing"),
-        ({"mocap": {"system": "sim", "rate": 20}}, "mocap.rate = 20: must be in [50, 1000]"),
+        ({"mocap": {"system": "sim", "rate": 20}}, "mocap.rate = 20.0: must be in [50, 1000]"),
         ({"mocap": {"system": "sim", "axes": "xup"}}, "mocap.axes = 'xup'"),
         ({"mocap": {"system": "sim", "lost_action": "kill"}}, "mocap.lost_action = 'kill'"),
         ({"mocap": {"system": "sim", "stale": 0.6}}, "mocap.lost = 0.5: must be greater"),

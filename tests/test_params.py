@@ -12,7 +12,10 @@ def test_defaults_are_valid_and_match_spec():
     assert (p.pipeline.r_s, p.pipeline.r_a, p.pipeline.r_l, p.pipeline.r_x) == (
         0.15, 0.6, 1.5, 0.5)
     assert p.pipeline.v_max == 5.0 and p.pipeline.v_e == 0.5
-    assert (p.pipeline.k1, p.pipeline.k2, p.pipeline.k3, p.pipeline.k4) == (1, 3, 2, 1)
+    paper = MissionParams.for_method("paper").pipeline
+    assert (paper.k1, paper.k2, paper.k3, paper.k4) == (1, 3, 2, 1)
+    # swarmcap's tube term is linear, 0.5 at r_x - r_s (1.4 / s): see test_pipeline
+    assert (p.pipeline.k1, p.pipeline.k2, p.pipeline.k3, p.pipeline.k4) == (1, 3, 0.5, 1)
     g = p.game
     assert (g.s1, g.s2, g.s3, g.rp, g.re, g.horizon) == (10, 0, 0, 1, 4, 2)
     assert p.dt == 0.03 and g.steps == 67
@@ -25,6 +28,12 @@ def test_method_presets_differ_where_spec_says():
     assert paper.pipeline.spacing == "paper" and ours.pipeline.spacing == "slots"
     assert paper.pipeline.ring_spacing == 0 and ours.pipeline.ring_spacing > 0
     assert paper.game.solver == "iterative" and ours.game.solver == "riccati"
+    # The delay compensation is swarmcap's; the paper's method stays as printed.
+    assert ours.predict and ours.bias_tau > 0 and ours.pipeline.deficit_ff
+    assert ours.pipeline.tube == "linear" and ours.pipeline.k_vel == 0.0
+    assert not paper.predict and paper.bias_tau == 0 and not paper.pipeline.deficit_ff
+    assert paper.pipeline.tube == "paper" and paper.pipeline.accel_ff == 0.0
+    assert paper.pipeline.spacing_arc == 0.0 and paper.game.lead == 0.1
     # Overrides apply on top of the preset.
     assert MissionParams.for_method("paper", pipeline={"v_e": 0.7}).pipeline.v_e == 0.7
 
@@ -101,10 +110,31 @@ def test_kernel_tuple_carries_every_value():
 
 def test_ring_grows_with_the_swarm_only_when_asked():
     ours = MissionParams()
-    assert ours.sized_for(4) == ours  # 4 x 0.9 m fits on the 1.5 m ring
+    assert ours.sized_for(4) == ours  # 4 x 1.2 m fits on the 1.5 m ring
     big = ours.sized_for(32)
-    assert big.pipeline.r_l == pytest.approx(32 * 0.9 / (2 * 3.141592653589793))
+    assert big.pipeline.r_l == pytest.approx(32 * 1.2 / (2 * 3.141592653589793))
     assert big.pipeline.r_c - big.pipeline.r_l == pytest.approx(ours.pipeline.r_c - 1.5)
-    assert big.pipeline.k_vel == pytest.approx(ours.pipeline.k_vel * 1.5 / big.pipeline.r_l)
+    boosted = ours.replace(pipeline={"k_vel": 1.5})
+    assert boosted.sized_for(32).pipeline.k_vel == pytest.approx(1.5 * 1.5 / big.pipeline.r_l)
     paper = MissionParams.for_method("paper")
     assert paper.sized_for(32) == paper
+
+
+def test_the_predictors_vehicle_model_is_a_mission_table(tmp_path):
+    f = tmp_path / "m.toml"
+    f.write_text("[vehicle]\ndelay_h = 0.1\natt_p = 3.0\n")
+    p = load_params(f)
+    assert p.vehicle.delay_h == 0.1 and p.vehicle.att_p == 3.0
+    assert "delay_h" not in p.kernel()._fields  # passed to the step as an array
+    with pytest.raises(ParamError, match=r"vehicle\.delay_h = -1"):
+        from_dict({"vehicle": {"delay_h": -1}})
+
+
+def test_the_method_as_recorded_on_px4_is_a_variant():
+    from mission.methods import RECORDED, variant_params
+
+    rec = variant_params("swarmcap-recorded")
+    assert not rec.predict and rec.pipeline.k_vel == 1.5 and rec.pipeline.tube == "paper"
+    assert rec.pipeline.ring_spacing == 0.9 and rec.game.lead == 0.1
+    assert rec.pipeline.k3 == 2.0 and not rec.safety.predicted
+    assert set(RECORDED) <= {"predict", "bias_tau", "pipeline", "game", "safety"}

@@ -80,6 +80,40 @@ def test_u3_pushes_back_into_the_tube_and_vanishes_on_the_centreline():
     assert np.allclose(sub[2, 2], 0)
 
 
+def test_linear_tube_term_is_proportional_then_bounded():
+    lin = MissionParams()  # swarmcap: tube = "linear"
+    paper = MissionParams.for_method("paper")
+    band = lin.pipeline.r_x - lin.pipeline.r_s
+    for off, want in ((0.05, 0.05 / band), (0.2, 0.2 / band), (0.45, 1.0)):
+        pos = np.array([[CENTRE[0] + 1.5 + off, CENTRE[1], CENTRE[2]]])
+        _, sub = pipeline_command(pos, CENTRE, params=lin, return_sub=True)
+        assert sub[2, 0, 0] == pytest.approx(-want) and np.allclose(sub[2, 0, 1:], 0)
+        _, sub_p = pipeline_command(pos, CENTRE, params=paper, return_sub=True)
+        if off == 0.05:  # the paper's cubic is flat at the centreline...
+            assert abs(sub_p[2, 0, 0]) < 0.5 * want
+    # ...and steep halfway out: its slope there, times k3 = 2, is beyond what a vehicle
+    # with PX4's 0.24 s dead time follows; the linear term's slope is k3 / band
+    x = np.array([0.15, 0.2])
+    s = [pipeline_command(np.array([[CENTRE[0] + 1.5 + o, CENTRE[1], CENTRE[2]]]), CENTRE,
+                          params=paper, return_sub=True)[1][2, 0, 0] for o in x]
+    assert 2.0 * abs(s[1] - s[0]) / 0.05 > 8.0
+    assert lin.pipeline.k3 / band < 2.0
+
+
+def test_spacing_arc_softens_only_a_crowded_ring():
+    for n, softer in ((4, False), (16, True)):
+        base = MissionParams().replace(pipeline={"r_l": 3.0, "r_c": 6.0})
+        pos = ring_positions(n, 3.0, CENTRE)
+        a = np.arctan2(pos[0, 1] - CENTRE[1], pos[0, 0] - CENTRE[0]) + 0.05
+        pos[0] = CENTRE + [3.0 * np.cos(a), 3.0 * np.sin(a), 0.0]
+        u = []
+        for arc in (0.0, 1.0):
+            p = base.replace(pipeline={"spacing_arc": arc})
+            _, sub = pipeline_command(pos, CENTRE, params=p, return_sub=True)
+            u.append(np.linalg.norm(sub[3, 0]))
+        assert (u[1] < 0.7 * u[0]) if softer else u[1] == pytest.approx(u[0])
+
+
 def test_u4_paper_pushes_away_from_the_closer_neighbour():
     a = np.array([0.0, 0.6, np.pi, 1.3 * np.pi])
     pos = np.stack([1.5 * np.cos(a), 1.5 * np.sin(a), np.zeros(4)], 1) + CENTRE

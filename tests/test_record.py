@@ -1,4 +1,4 @@
-"""Flight recording (gcs/record.py) and reading it back (gcs/recording.py)."""
+"""Flight recording (gcs/log/writer.py) and reading it back (gcs/log/reader.py)."""
 
 from __future__ import annotations
 
@@ -13,11 +13,12 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
+from conftest_sitl import free_base_port
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from gcs.log.reader import RecordingError, read_recording
-from gcs.log.writer import MISSION, SCENE, TF, pose_topic, state_topic
+from gcs.log.topics import MISSION, SCENE, TF, pose_topic, state_topic
 
 SWARMCAP = Path(sys.executable).with_name("swarmcap")
 
@@ -51,7 +52,9 @@ def test_recording_reads_back_what_the_flight_did(recorded_flight):
         assert any(e.startswith(f"{c}: pipeline -> captured") for _, _, e in rec.events)
     assert any(k == "safety" and "separation filter" in e for _, k, e in rec.events)
     assert rec.armed.all() and {"OFFBOARD"} <= {m for row in rec.flight_mode for m in row}
-    assert rec.config["safety"]["min_separation"] == pytest.approx(0.3)
+    assert rec.min_separation == pytest.approx(0.3)  # 2 r_s of the mission
+    assert rec.config["mission"]["pipeline"]["r_s"] == pytest.approx(0.15)
+    assert rec.meta["schema_version"] == "2"
     assert [v["name"] for v in rec.config["vehicles"]] == ["c1", "c2", "c3", "target"]
     assert rec.meta["command"] == "pytest"
     assert (rec.lateness_ms < 30).mean() > 0.99
@@ -136,8 +139,8 @@ def test_sigkill_leaves_a_readable_file(tmp_path):
     log = tmp_path / "sim.log"
     proc = subprocess.Popen(
         [str(SWARMCAP), "sim", "--headless", "--pursuers", "2", "--duration", "120",
-         "--record", str(path)], cwd=tmp_path, stdout=log.open("w"), stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL)
+         "--base-port", str(free_base_port(3)), "--record", str(path)],
+        cwd=tmp_path, stdout=log.open("w"), stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 90
         rec = None
@@ -170,14 +173,12 @@ def test_sigkill_leaves_a_readable_file(tmp_path):
 
 
 def test_mocap_frames_are_recorded_raw_and_converted(tmp_path):
-    from types import SimpleNamespace
-
     from gcs.cli.run import sim_layout
-    from gcs.log.writer import MOCAP, Recorder
+    from gcs.log.topics import MOCAP
+    from gcs.log.writer import Recorder
 
     cfg, _ = sim_layout(1, ports=[1, 2])
-    flight = SimpleNamespace(cfg=cfg, log=None)
-    rec = Recorder(tmp_path / "m.mcap", flight)
+    rec = Recorder(tmp_path / "m.mcap", cfg, log=None)
     raw = {"c1": ((1.0, 2.0, 3.0), (1.0, 0.0, 0.0, 0.0)),
            "wand": ((0.5, float("nan"), 0.0), (1.0, 0.0, 0.0, 0.0))}
     world = {"c1": (np.array([1.0, -3.0, 2.0]), np.array([0.7071, 0.7071, 0.0, 0.0]))}
@@ -190,3 +191,38 @@ def test_mocap_frames_are_recorded_raw_and_converted(tmp_path):
     assert wand["position"]["y"] is None  # NaN (occluded) as null, valid JSON
     (c1,) = msg["bodies"]
     assert c1["rejected"] and c1["position"] == {"x": 1.0, "y": -3.0, "z": 2.0}
+
+
+def test_two_control_runs_in_one_file_keep_every_tick(recorded_flight, tmp_path):
+    """A flight that runs its control loop twice (fly, hold, fly again) restarts the tick
+    number and the mission time: the file keeps every tick of both, in order, and the
+    scene still draws the fence (its records are rebuilt from the recorded flight)."""
+    import dataclasses
+
+    from gcs.cli.run import sim_layout
+    from gcs.log.metrics import timeline
+    from gcs.log.replay import Replay
+    from gcs.log.writer import Recorder
+
+    full = read_recording(recorded_flight[0])
+    replay = Replay(full)
+    cfg, _ = sim_layout(3, ports=[1, 2, 3, 4])
+    path = tmp_path / "two-runs.mcap"
+    rec = Recorder(path, cfg, log=None)
+    mono = time.monotonic()
+    for run, first in enumerate((0, 150)):
+        for k in range(130):
+            r = dataclasses.replace(replay._record(first + k), k=k, t=k * full.dt,
+                                    mono=mono + (run * 130 + k) * full.dt)
+            rec.on_tick(r)
+    stats = rec.close()
+    assert stats["error"] is None
+    back = read_recording(path)
+    assert len(back) == 260 and not back.truncated
+    assert np.array_equal(back.position[:130], full.position[:130])
+    assert np.array_equal(back.position[130:], full.position[150:280])
+    assert back.t[0] == back.t[130] == 0.0 and np.all(np.diff(timeline(back)) > 0)
+    with open(path, "rb") as f:
+        scenes = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=[SCENE])]
+    fences = [e for s in scenes for e in s["entities"] if e["id"] == "geofence"]
+    assert len(fences) >= 4  # every ~2 s of ticks (260 ticks: 5 forced scenes)

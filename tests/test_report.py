@@ -14,16 +14,33 @@ import pytest
 
 from gcs.cli import build_parser
 from gcs.cli import main as cli_main
+from gcs.log.markdown import write_report
+from gcs.log.metrics import WOBBLE_WINDOW, flight_metrics, ring_wobble, timeline
 from gcs.log.reader import Recording, read_recording
-from gcs.log.report import flight_metrics, timeline, write_report
 from mission.capture import APPROACH, PIPELINE, PURSUIT
 
+SHARED_FLIGHTS = Path(__file__).resolve().parents[2] / "shared/data/px4-sih-flights"
 PNGS = ("trajectories_top", "trajectories_3d", "distance_to_target", "speeds", "separation",
         "loop_timing")
 
 
+def config(limit=0.3, schema=2) -> dict:
+    """The embedded configuration of a recording: schema 2 (the geofence is the mission's
+    arena, the limit 2 r_s), or schema 1 (the [safety] table held both)."""
+    mission = {"method": "swarmcap", "pipeline": {"v_max": 5.0, "r_s": limit / 2},
+               "target": {"v_max": 2.5}}
+    if schema == 1:
+        return {"safety": {"min_separation": limit, "geofence_lo": [-10, -10, 0.5],
+                           "geofence_hi": [10, 10, 6.5], "fence_margin": 1.0},
+                "mission": mission | {"pipeline": {"v_max": 5.0, "r_s": 0.15}}}
+    return {"flight": {"takeoff_altitude": 3.0},
+            "mission": mission | {"arena": {"lo": [-10, -10, 0.5], "hi": [10, 10, 6.5]},
+                                  "safety": {"fence_margin": 1.0}}}
+
+
 def synthetic(positions, dt=0.1, captured_at=None, active=None, phase=None, limit=0.3,
-              t=None, events=(), lateness=None, overruns=0, filtered=None) -> Recording:
+              t=None, events=(), lateness=None, overruns=0, filtered=None,
+              schema=2) -> Recording:
     """A Recording from (K, V, 3) positions (capture UAVs, then the target)."""
     pos = np.asarray(positions, float)
     k, v, _ = pos.shape
@@ -38,10 +55,7 @@ def synthetic(positions, dt=0.1, captured_at=None, active=None, phase=None, limi
     return Recording(
         path=Path("synthetic.mcap"), meta={"captures": ",".join(f"c{i + 1}" for i in range(n)),
                                            "target": "target", "dt": str(dt)},
-        config={"safety": {"min_separation": limit, "geofence_lo": [-10, -10, 0.5],
-                           "geofence_hi": [10, 10, 6.5], "fence_margin": 1.0},
-                "mission": {"method": "swarmcap", "pipeline": {"v_max": 5.0, "r_s": 0.15},
-                            "target": {"v_max": 2.5}}},
+        config=config(limit, schema),
         config_toml=None, captures=[f"c{i + 1}" for i in range(n)], target="target", dt=dt,
         t=t, wall=wall, mode=["flying"] * k, position=pos, velocity=vel,
         attitude=np.tile([1.0, 0, 0, 0], (k, v, 1)), command=np.full((k, v, 3), np.nan),
@@ -89,9 +103,16 @@ def test_two_uavs_passing_at_a_known_distance():
     assert m["max_speed_mps"]["c1"] == pytest.approx(1.0)
 
 
-def test_a_pair_closer_than_the_limit_is_one_collision():
+@pytest.mark.parametrize("schema", [2, 1])
+def test_a_pair_closer_than_the_limit_is_one_collision(schema):
     pos, t = passing(gap=0.2, speed=1.0)
-    m = flight_metrics(synthetic(pos, dt=0.05, limit=0.3))
+    rec = synthetic(pos, dt=0.05, limit=0.3, schema=schema)
+    # the limit is 2 r_s of the mission (schema 1: the [safety] table's min_separation)
+    assert rec.min_separation == pytest.approx(0.3)
+    lo, hi = rec.geofence
+    assert lo.tolist() == [-10, -10, 0.5] and hi.tolist() == [10, 10, 6.5]
+    m = flight_metrics(rec)
+    assert m["min_separation_limit_m"] == pytest.approx(0.3)
     assert m["collisions"] == 1 and m["min_separation_m"] == pytest.approx(0.2)
     (c,) = m["collision_list"]
     assert c["pair"] == ["c1", "c2"] and c["distance_m"] == pytest.approx(0.2)
@@ -150,6 +171,45 @@ def test_mission_time_restarting_falls_back_to_log_time():
     assert flight_metrics(rec)["phase_time_s"]["c1"]["pursuit"] == pytest.approx(2.0)
 
 
+def test_ring_wobble_is_the_rms_of_each_uavs_distance_variation_over_the_last_30_s():
+    dt, k = 0.05, 1201  # 60 s
+    t = np.arange(k) * dt
+    late = t >= t[-1] - WOBBLE_WINDOW
+    target = np.stack([0.3 * t, np.zeros(k), np.full(k, 3.0)], 1)  # it moves
+    wave = np.sin(2 * np.pi * t)  # 1 Hz: whole periods in the window
+
+    def around(r, angle):
+        return target + np.stack([r * np.cos(angle), r * np.sin(angle), np.zeros(k)], 1)
+
+    # c1: +-1 m before the window (must not count), +-0.2 m in it: RMS 0.2 / sqrt(2).
+    c1 = around(1.5 + np.where(late, 0.2, 1.0) * wave, 0.0 * t)
+    c2 = around(np.full(k, 2.0), 0.5 * t)  # flies round the ring at a constant distance
+    # c3: +-0.1 m, and 5 m away for 10 s of the window while out of the mission.
+    out = (t >= 40) & (t < 50)
+    c3 = around(np.where(out, 5.0, 1.5 + 0.1 * wave), 2.0 + 0.0 * t)
+    c4 = around(1.5 + 0.5 * wave, 4.0 + 0.0 * t)  # out of the mission the whole window
+    active = np.ones((k, 4), bool)
+    active[out, 2] = False
+    active[late, 3] = False
+    rec = synthetic(np.stack([c1, c2, c3, c4, target], 1), dt=dt, active=active)
+    w = ring_wobble(rec)
+    assert w[0] == pytest.approx(0.2 / math.sqrt(2), rel=0.01)
+    assert w[1] == pytest.approx(0.0, abs=1e-9)
+    assert w[2] == pytest.approx(0.1 / math.sqrt(2), rel=0.01)
+    assert math.isnan(w[3])
+    m = flight_metrics(rec)
+    assert m["ring_wobble_rms_m"] == pytest.approx(w[0]) and m["ring_wobble_worst_uav"] == "c1"
+    per = m["ring_wobble_rms_per_uav_m"]
+    assert list(per) == ["c1", "c2", "c3", "c4"] and per["c3"] == pytest.approx(w[2])
+    assert math.isnan(per["c4"])
+    # the whole flight as the window: c1's +-1 m counts too
+    assert ring_wobble(rec, window=60.0)[0] > 0.5
+    # no UAV in the mission in the window: no figure
+    active[late] = False
+    none = flight_metrics(synthetic(rec.position, dt=dt, active=active))
+    assert math.isnan(none["ring_wobble_rms_m"]) and none["ring_wobble_worst_uav"] == ""
+
+
 def _not_blank(png: Path) -> None:
     import matplotlib.image as mpimg
 
@@ -172,6 +232,7 @@ def test_write_report_of_a_synthetic_flight(tmp_path):
     assert m["collisions"] == 1 and m["success"] is True
     md = (tmp_path / "out" / "report.md").read_text()
     assert "| captured | yes, at 7.50 s |" in md and "collisions (closer than 0.3 m) | 1" in md
+    assert "| ring wobble RMS, last 30 s: worst UAV (each) | " in md
     assert all(f"({n}.png)" in md for n in PNGS)
 
 
@@ -220,6 +281,28 @@ def test_mcap_without_our_topics_is_a_one_line_error(tmp_path, capsys):
     assert code == 2 and "without control ticks" in err and len(err.strip().splitlines()) == 1
 
 
+def test_a_flight_that_ended_before_the_mission_reads_and_reports_its_events(tmp_path,
+                                                                              capsys):
+    """A refused take-off ends the flight before its first control tick: the recording has
+    events but no ticks; it still reads, and the report lists what happened."""
+    from gcs.cli.run import sim_layout
+    from gcs.flight.tick import Event
+    from gcs.log.writer import Recorder
+
+    cfg, _ = sim_layout(2, ports=[1, 2, 3])
+    path = tmp_path / "refused.mcap"
+    w = Recorder(path, cfg, log=None)
+    w.on_event(Event(0.5, "safety", "take-off: not at 2 m after 10 s: c1"))
+    w.on_event(Event(1.0, "outcome", "c1: landed"))
+    w.close()
+    rec = read_recording(path)
+    assert len(rec) == 0 and not rec.truncated and len(rec.events) == 2
+    code, out, err = _report(capsys, path, "--out", tmp_path / "r")
+    assert code == 0, err
+    md = (tmp_path / "r" / "report.md").read_text()
+    assert "take-off: not at 2 m" in md and "not captured" in out
+
+
 def test_report_is_registered():
     args = build_parser().parse_args(["report", "f.mcap", "--out", "d"])
     assert args.file == "f.mcap" and args.out == "d" and callable(args.func)
@@ -253,8 +336,83 @@ def test_report_of_a_recorded_flight(recorded_flight, tmp_path, capsys):
     assert m["min_separation_m"] >= m["min_separation_limit_m"]
     assert all(0 < x < 40 for x in m["path_length_m"].values())
     assert sum(m["events"].values()) == len(summary["events"])
+    per = m["ring_wobble_rms_per_uav_m"]
+    assert set(per) == {"c1", "c2", "c3"} and m["ring_wobble_rms_m"] == max(per.values())
+    # 14 s of flight, shorter than the window: each UAV's distance's std over the flight
+    rec = read_recording(path)
+    dist = np.linalg.norm(rec.position[:, :3] - rec.position[:, 3:], axis=2)
+    for i, c in enumerate(rec.captures):
+        assert per[c] == pytest.approx(np.std(dist[rec.active[:, i], i]), rel=1e-9)
     md = (d / "report.md").read_text()
     assert "## Events (mission time)" in md and "target captured" in md
+    assert f"| ring wobble RMS, last 30 s: worst UAV (each) | {m['ring_wobble_rms_m']:.2f} m" in md
+
+
+# -- recordings of earlier versions (schema 1): PX4 SIH flights of shared/data -----------------
+
+# shared/data/px4-sih-flights/README.md's table: captured at (s), path per UAV (m),
+# separation-filter corrections, closest pair (m), ring wobble RMS over the last 30 s (m)
+README_TABLE = {
+    "sim-swarmcap-game": (9.99, 18.2, 476, 0.42, 0.03),
+    "swarmcap-game": (16.83, 23.1, 4053, 0.91, 0.35),
+    "paper-game": (12.51, 11.1, 146, 0.88, 0.15),
+    "swarmcap-flee": (None, 148.0, 3681, 0.30, 0.56),
+}
+
+
+def _shared(name: str) -> Path:
+    path = SHARED_FLIGHTS / f"{name}.mcap"
+    if not path.exists():
+        pytest.skip(f"{path} is not here (shared/ beside the repository)")
+    return path
+
+
+@pytest.mark.parametrize("name", sorted(README_TABLE))
+def test_schema_1_recordings_read_replay_and_measure_as_their_readme_says(name):
+    from gcs.log.replay import Replay
+
+    rec = read_recording(_shared(name))
+    assert rec.meta["schema_version"] == "1" and not rec.truncated
+    assert rec.n == 4 and len(rec) > 1900
+    # schema 1 kept the geofence and the limit in its [safety] table
+    assert rec.min_separation == pytest.approx(0.3)
+    lo, hi = rec.geofence
+    assert lo.tolist() == rec.config["safety"]["geofence_lo"]
+    assert hi.tolist() == rec.config["safety"]["geofence_hi"]
+    m = flight_metrics(rec)
+    cap, path, corrections, closest, wobble = README_TABLE[name]
+    if cap is None:
+        assert not m["success"] and m["duration_s"] == pytest.approx(90.0, abs=0.5)
+    else:
+        assert m["success"] and m["capture_time_s"] == pytest.approx(cap, abs=0.005)
+    assert m["path_length_mean_m"] == pytest.approx(path, abs=0.5 if cap is None else 0.05)
+    assert m["safety_filter_corrections"] == corrections
+    assert m["min_separation_m"] == pytest.approx(closest, abs=0.005)
+    # the README resampled the poses at 33 Hz; the ticks are ~33 Hz: the same to 0.01 m
+    assert m["ring_wobble_rms_m"] == pytest.approx(wobble, abs=0.01)
+    assert m["ring_wobble_rms_m"] == max(m["ring_wobble_rms_per_uav_m"].values())
+    # a replay's cursor rebuilds the tick records
+    replay = Replay(rec)
+    replay.seek(replay.t0 + 30.0)
+    r = replay.record
+    assert r.t == pytest.approx(30.0, abs=rec.dt) and r.captures == tuple(rec.captures)
+    assert np.array_equal(r.positions, rec.position[replay.index, :4])
+
+
+def test_report_of_a_schema_1_px4_flight(tmp_path, capsys):
+    src = _shared("swarmcap-game")
+    out_dir = tmp_path / "game"
+    code, out, err = _report(capsys, src, "--out", out_dir)
+    assert code == 0 and err == ""
+    for n in PNGS:
+        assert str(out_dir / f"{n}.png") in out
+        _not_blank(out_dir / f"{n}.png")
+    assert "captured at 16.83 s" in out and "23.1 m per UAV" in out
+    assert "min separation 0.91 m (c2-target" in out and "corrections 4053" in out
+    md = (out_dir / "report.md").read_text()
+    assert "| captured | yes, at 16.83 s |" in md
+    assert "collisions (closer than 0.3 m) | 0 |" in md
+    assert "| ring wobble RMS, last 30 s: worst UAV (each) | 0.35 m (c1; " in md
 
 
 def test_truncated_recording_warns_and_reports_what_was_read(recorded_flight, tmp_path,
@@ -281,7 +439,7 @@ def test_truncated_recording_warns_and_reports_what_was_read(recorded_flight, tm
 
 
 def test_thinning_keeps_the_closest_approach():
-    from gcs.analysis.plots import bin_min, stride
+    from gcs.plotting import bin_min, stride
 
     x = np.ones((10_001, 2))
     x[5003, 1] = 0.1

@@ -6,6 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numba import njit
 
+from mission.predict import N_PRED, advance_predictor, predict_states, predictor_params
 from mission.safety import (
     MARGIN,
     braking_speed,
@@ -15,7 +16,7 @@ from mission.safety import (
     required_opening_accel,
     separation_filter,
 )
-from mission.vehicle import VehicleParams, vehicle_init_state, vehicle_step
+from mission.vehicle import N_STATE, VehicleParams, vehicle_init_state, vehicle_step
 
 R_MIN, A_MAX, V_MAX, DT = 0.3, 6.0, 5.0, 0.03
 
@@ -178,48 +179,88 @@ def test_model_error_stays_clear_of_r_min(plant):
     assert worst >= R_MIN
 
 
-def test_fitted_px4_vehicle_model():
-    """The fitted PX4 SIH response (mission.vehicle, 31 % deficit, attitude lag, tail)."""
-    vp = VehicleParams().packed()
-
-    @njit
-    def run(p0, goals, chase, active, icmd, steps):
-        n = p0.shape[0]
-        p = p0.copy()
-        v = np.zeros((n, 3))
+@njit
+def _fly_fitted(p0, goals, chase, active, icmd, steps, vp, qp, horizon, age_ticks, a_f, tau_f):
+    """The fitted PX4 SIH vehicle (mission.vehicle: PX4's PID behind a 0.24 s dead time)
+    flown through the filter, with telemetry age_ticks old; with horizon > 0 the filter
+    sees the state predicted over it (mission.predict, as the mission step does), with 0
+    the telemetry as it is. Returns the closest distance."""
+    n = p0.shape[0]
+    p = p0.copy()
+    v = np.zeros((n, 3))
+    for i in range(n):
+        if not active[i]:
+            v[i] = icmd[i]
+    state = np.zeros((n, N_STATE))
+    vehicle_init_state(v, state, vp)
+    pstate = np.zeros((n, N_PRED))
+    hp = np.zeros((age_ticks + 1, n, 3))
+    hv = np.zeros((age_ticks + 1, n, 3))
+    for q in range(age_ticks + 1):
+        hp[q] = p
+        hv[q] = v
+    cmd = np.zeros((n, 3))
+    out = np.zeros((n, 3))
+    wind = np.zeros((n, 3))
+    pp = np.zeros((n, 3))
+    pv = np.zeros((n, 3))
+    pi = np.zeros((n, 3))
+    dmin = 1e9
+    for k in range(steps):
+        mp, mv = hp[k % (age_ticks + 1)].copy(), hv[k % (age_ticks + 1)].copy()
+        _aim(mp, goals, chase, active, icmd, cmd)
+        if horizon > 0:
+            predict_states(pstate, mp, mv, active, qp, horizon, pp, pv, pi)
+            for i in range(n):
+                if not active[i]:
+                    pp[i] = mp[i] + horizon * mv[i]
+        else:
+            pp[:] = mp
+            pv[:] = mv
+        separation_filter(pp, pv, cmd, active, R_MIN, a_f, V_MAX, tau_f, out, DT, MARGIN)
         for i in range(n):
             if not active[i]:
-                v[i] = icmd[i]
-        state = np.zeros((n, 6))
-        vehicle_init_state(v, state, vp)
-        cmd = np.zeros((n, 3))
-        out = np.zeros((n, 3))
-        wind = np.zeros((n, 3))
-        dmin = 1e9
-        for _ in range(steps):
-            _aim(p, goals, chase, active, icmd, cmd)
-            separation_filter(p, v, cmd, active, R_MIN, 4.5, V_MAX, 0.75, out, DT, MARGIN)
-            for _ in range(3):
-                p_old = p.copy()
-                v_old = v.copy()
-                vehicle_step(p, v, state, out, wind, DT / 3, vp)
-                for i in range(n):
-                    if not active[i]:  # obstacles fly straight on
-                        p[i] = p_old[i] + DT / 3 * v_old[i]
-                        v[i] = v_old[i]
-                for i in range(n):
-                    for j in range(i + 1, n):
-                        dx = p[i] - p[j]
-                        dmin = min(dmin, np.sqrt(dx[0] ** 2 + dx[1] ** 2 + dx[2] ** 2))
-        return dmin
+                out[i] = icmd[i]
+        if horizon > 0:
+            advance_predictor(pstate, mp, mv, active, out, qp, DT)
+        for _ in range(3):
+            p_old = p.copy()
+            v_old = v.copy()
+            vehicle_step(p, v, state, out, wind, DT / 3, vp)
+            for i in range(n):
+                if not active[i]:  # obstacles fly straight on
+                    p[i] = p_old[i] + DT / 3 * v_old[i]
+                    v[i] = v_old[i]
+            for i in range(n):
+                for j in range(i + 1, n):
+                    dx = p[i] - p[j]
+                    dmin = min(dmin, np.sqrt(dx[0] ** 2 + dx[1] ** 2 + dx[2] ** 2))
+        hp[(k + 1) % (age_ticks + 1)] = p
+        hv[(k + 1) % (age_ticks + 1)] = v
+    return dmin
 
+
+@pytest.mark.parametrize("predicted", [True, False])
+def test_fitted_px4_vehicle_model(predicted):
+    """The fitted PX4 SIH response behind its dead time, telemetry a tick old, the
+    mission's filter settings (4.5 m/s^2, lag 0.75 s): with the state predicted over the
+    delay (the mission step's default) no pair comes closer than r_min."""
+    vp = VehicleParams().packed()
+    age = 1
+    qp = predictor_params(vp, age * DT)
+    horizon = age * DT + VehicleParams().delay_h if predicted else 0.0
     worst = np.inf
     for kind in KINDS:
         for n in [2, 4, 8, 16]:
             for seed in range(4):
                 p, goals, chase, active, icmd = _scenario(np.random.default_rng([seed, n]), kind, n)
-                worst = min(worst, run(p, goals, chase, active, icmd, 270))
-    assert worst >= R_MIN
+                worst = min(worst, _fly_fitted(p, goals, chase, active, icmd, 270, vp, qp,
+                                               horizon, age, 4.5, 0.75))
+    print("closest", worst)
+    if predicted:
+        assert worst >= R_MIN
+    else:
+        assert worst >= 0.8 * R_MIN
 
 
 def _random_state(rng, n, spread):

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from mission.methods import variant_params
-from mission.sim import SimOptions, run_episode, scenario
+from mission.sim import EKF_WANDER_STD, SimOptions, run_episode, scenario
+from mission.vehicle import VehicleParams
 
 
 def test_scenario_is_fixed_by_its_seed_and_spread_out():
@@ -33,11 +34,16 @@ def test_episode_is_deterministic_with_noise_and_gusts():
 
 @pytest.mark.parametrize("method", ["swarmcap", "paper", "pursuit-field", "pn-field"])
 def test_methods_capture_the_game_playing_target(method):
+    # The baselines' potential-field ring rings against PX4's delay: about 1 episode in 8
+    # is not held for the dwell in 60 s (measured over 16 seeds).
     p = variant_params(method)
     res = [run_episode(p, 4, s) for s in range(6)]
-    assert all(r.success for r in res), [r.fail_reason for r in res]
+    need = 6 if method in ("swarmcap", "paper") else 4
+    assert sum(r.success for r in res) >= need, [r.fail_reason for r in res]
     for r in res:
         assert r.collisions == 0 and r.min_separation >= 2 * p.pipeline.r_s
+        if not r.success:
+            continue
         assert 0 < r.capture_time < p.capture.timeout
         assert r.first_pipeline_time <= r.capture_time or method.endswith("field")
         assert r.gap_error <= p.capture.gap_tolerance + 1e-9
@@ -74,13 +80,76 @@ def test_timeout_is_reported():
     assert not r.success and r.fail_reason == "timeout" and abs(r.duration - 1.0) < 0.05
 
 
-@pytest.mark.parametrize("strategy", ["straight", "random"])
+@pytest.mark.parametrize("strategy", ["flee", "straight", "random"])
 def test_swarmcap_captures_a_target_that_keeps_running(strategy):
-    # Bouncing off its box at full speed: needs the ring's velocity-error boost (k_vel);
-    # without it the tube term rings against PX4's lag and few episodes succeed.
+    # Running at up to 2.5 m/s, bouncing off its box: the method as it flew PX4 in issue
+    # 15 (no prediction, the paper's tube term and the velocity-error boost) rings
+    # against the delay and often misses the dwell; the delay-robust one does not.
     p = variant_params("swarmcap", {"target": {"strategy": strategy}})
     res = [run_episode(p, 4, s) for s in range(8)]
     assert all(r.success for r in res), [r.fail_reason for r in res]
-    slow = variant_params("swarmcap", {"target": {"strategy": strategy},
-                                       "pipeline": {"k_vel": 0.0}})
-    assert sum(run_episode(slow, 4, s).success for s in range(8)) < 8
+    assert all(r.collisions == 0 and r.capture_time < 15.0 for r in res)
+    old = variant_params("swarmcap-recorded", {"target": {"strategy": strategy}})
+    assert sum(run_episode(old, 4, s).success for s in range(8)) < 8
+
+
+def test_the_ring_is_held_steady_after_the_capture():
+    # 30 s of ring flight after the capture (game target): PX4 SIH flew the method as it
+    # was with a 0.35 m wobble and the separation filter correcting nearly every tick; the
+    # model reproduces that (0.29 m), the delay-robust method holds 0.02 m, no corrections.
+    opt = SimOptions(hold=30.0)
+    new = [run_episode(variant_params("swarmcap"), 4, s, opt) for s in range(4)]
+    old = [run_episode(variant_params("swarmcap-recorded"), 4, s, opt) for s in range(4)]
+    assert all(r.success for r in new + old)
+    assert max(r.ring_wobble for r in new) < 0.05
+    assert all(r.hold_filtered <= 10 for r in new)  # of ~1000 ticks x 10 pairs
+    assert 0.23 < np.mean([r.ring_wobble for r in old]) < 0.53  # PX4: 0.35 (x / 1.5 .. 1.5)
+    assert all(r.hold_filtered > 300 for r in old)
+    for r in new:
+        assert r.duration == pytest.approx(r.capture_time + 30.0, abs=0.05)
+        assert r.hold_min_separation >= 2 * 0.15 and r.hold_min_separation >= r.min_separation
+
+
+def test_hold_does_not_change_the_capture_and_reports_the_target_speed():
+    p = variant_params("swarmcap", {"target": {"strategy": "straight"}})
+    a = run_episode(p, 4, 5)
+    b = run_episode(p, 4, 5, SimOptions(hold=5.0))
+    assert a.success and a.capture_time == b.capture_time
+    assert np.array_equal(a.path_lengths, b.path_lengths)
+    assert np.isnan(a.ring_wobble) and np.isfinite(b.ring_wobble)
+    assert 0.5 < a.target_speed_mean <= a.target_speed_max <= 2.5 + 1e-6
+
+
+def test_telemetry_delay_is_felt_and_checked():
+    p = variant_params("swarmcap")
+    a = run_episode(p, 4, 2, SimOptions(telemetry_delay=0.0))
+    b = run_episode(p, 4, 2, SimOptions(telemetry_delay=0.1))
+    assert a.success and b.success and a.capture_time != b.capture_time
+    with pytest.raises(ValueError, match="telemetry_delay"):
+        run_episode(p, 4, 2, SimOptions(telemetry_delay=-0.01))
+
+
+def test_estimator_wander_is_flown_out_by_the_bias_estimate():
+    # PX4 SIH's EKF2 velocity is off by 0.1-0.3 m/s for seconds; PX4 flies that error.
+    # Estimating it from the telemetry (velocity minus the position's rate) keeps the
+    # ring; without, the ring of 16 misses the even gaps (measured: 0 of 6 captured).
+    opt = SimOptions(ekf_std=EKF_WANDER_STD, hold=10.0)
+    with_bias = [run_episode(variant_params("swarmcap"), 4, s, opt) for s in range(4)]
+    without = [run_episode(variant_params("swarmcap", {"bias_tau": 0.0}), 4, s, opt)
+               for s in range(4)]
+    assert all(r.success for r in with_bias)
+    assert np.mean([r.ring_wobble for r in with_bias]) < 0.12
+    assert np.mean([r.ring_wobble for r in without if r.success]) > 0.15
+    r1 = run_episode(variant_params("swarmcap"), 4, 1, opt)
+    assert r1.capture_time == with_bias[1].capture_time  # seeded
+
+
+@pytest.mark.parametrize("variant", [dict(lag=1.5), dict(delay=0.06), dict(gain=0.8)])
+def test_swarmcap_is_robust_to_the_vehicle(variant):
+    # The mission predicts with the nominal model; the vehicles fly a different one.
+    opt = SimOptions(vehicle=VehicleParams().variant(**variant), hold=10.0)
+    for strategy in ("game", "straight"):
+        p = variant_params("swarmcap", {"target": {"strategy": strategy}})
+        res = [run_episode(p, 4, s, opt) for s in range(4)]
+        assert all(r.success and r.collisions == 0 for r in res), (strategy, variant)
+        assert max(r.ring_wobble for r in res) < 0.25

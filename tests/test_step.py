@@ -10,8 +10,16 @@ from hypothesis import strategies as st
 from gcs.analysis.bench import bench_state
 from mission.capture import LOST, PURSUIT
 from mission.params import MissionParams
+from mission.predict import (
+    N_PRED,
+    advance_predictor,
+    predict_states,
+    predictor_params,
+    velocity_bias,
+)
 from mission.step import F_K, Mission
 from mission.step_reference import ReferenceStep
+from mission.vehicle import VehicleModel, VehicleParams
 
 coord = st.floats(-9, 9, allow_nan=False)
 vec = st.tuples(coord, coord, st.floats(0.6, 5.4))
@@ -38,7 +46,8 @@ def test_phases_start_in_pursuit_and_the_ring_centre_leads_the_target():
     tvel = np.array([2.0, 0.0, 0.0])
     out = m.step(0.0, pos, np.zeros((3, 3)), np.array([0.0, 0, 3]), tvel)
     assert (out.phase == PURSUIT).all() and out.converged.all()
-    assert out.centre[0] > 0.15  # ahead of the target along its velocity
+    # ahead of the target by its velocity over the delay the commands meet
+    assert out.centre[0] == pytest.approx(2.0 * (0.02 + VehicleParams().delay_h))
     # Pursuit commands head for the target.
     assert (np.einsum("ij,ij->i", out.commands, np.array([0, 0, 3]) - pos) > 0).all()
 
@@ -62,7 +71,14 @@ def test_dropout_reassigns_the_rest():
 @pytest.mark.parametrize("spacing", ["paper", "equalise", "slots"])
 @pytest.mark.parametrize("n", [1, 4, 16])
 def test_numpy_reference_gives_the_same_commands(n, solver, spacing):
-    base = MissionParams().replace(game={"solver": solver}, pipeline={"spacing": spacing})
+    # The reference (mission/step_reference.py) is the step without the delay
+    # compensation: no prediction (for the control or the filter), no bias estimate, the
+    # paper's tube term, the
+    # velocity-error boost, no feed-forward through the model, half-slot spacing band.
+    base = MissionParams().replace(
+        game={"solver": solver}, predict=False, bias_tau=0.0, safety={"predicted": False},
+        pipeline={"spacing": spacing, "tube": "paper", "k3": 2.0, "k_vel": 1.5,
+                  "deficit_ff": False, "accel_ff": 0.0, "spacing_arc": 0.0})
     p, pos, vel, phase, tpos, tvel = bench_state(n, base, seed=n)
     mission = Mission(p, n)
     mission.phase[:] = phase
@@ -73,3 +89,92 @@ def test_numpy_reference_gives_the_same_commands(n, solver, spacing):
         want = ref.step(pos, vel, phase, tpos, tvel)
         assert np.allclose(out.commands, want, atol=1e-7), np.abs(out.commands - want).max()
         pos = pos + out.commands * p.dt
+
+
+def test_prediction_over_the_delay_is_exact_for_the_true_model():
+    """The predictor sees each state `age` late and knows the commands sent: over age +
+    delay_h it predicts what the same model flies (the commands after now cannot act
+    before then), to its integration error."""
+    dt, age = 0.03, 0.03
+    vp = VehicleParams()
+    n = 3
+    rng = np.random.default_rng(2)
+    truth = VehicleModel(vp, n=n)
+    truth.reset(rng.uniform(-3, 3, (n, 3)))
+    qp = predictor_params(vp.packed(), age)
+    pstate = np.zeros((n, N_PRED))
+    active = np.ones(n, bool)
+    horizon = age + vp.delay_h
+    hist = [(truth.pos.copy(), truth.vel.copy())]  # the state at each tick
+    pending = []
+    worst = naive = 0.0
+    for k in range(200):
+        mpos, mvel = hist[max(0, len(hist) - 2)]  # one tick (= age) old
+        ppos, pvel, pint = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+        predict_states(pstate, mpos, mvel, active, qp, horizon, ppos, pvel, pint)
+        if k >= 2:
+            # compare with the truth at t + delay_h, stepping a copy of it forward
+            fut = VehicleModel(vp, n=n)
+            fut.pos, fut.vel, fut.state = truth.pos.copy(), truth.vel.copy(), truth.state.copy()
+            fut.step(pending[-1], vp.delay_h)  # the last command: held, not yet acting
+            worst = max(worst, np.abs(ppos - fut.pos).max(), np.abs(pvel - fut.vel).max())
+            naive = max(naive, np.abs(mvel - fut.vel).max())
+        cmd = rng.uniform(-3, 3, (n, 3)) if k % 10 == 0 else pending[-1]
+        advance_predictor(pstate, mpos, mvel, active, cmd, qp, dt)
+        truth.step(cmd, dt)
+        pending.append(cmd)
+        hist.append((truth.pos.copy(), truth.vel.copy()))
+    assert worst < 1e-3  # the sub-step grids differ; the measurement is 0.67 m/s off
+    assert naive > 0.5
+
+
+def test_velocity_bias_is_the_estimate_minus_the_position_rate():
+    dt, tau = 0.03, 0.5
+    n = 2
+    pstate = np.zeros((n, N_PRED))
+    bias = np.array([[0.3, -0.2, 0.1], [0.0, 0.0, 0.0]])
+    v = np.array([[1.0, 0.5, 0.0], [-2.0, 0.0, 0.3]])
+    out = np.zeros((n, 3))
+    active = np.ones(n, bool)
+    for k in range(200):
+        pos = v * k * dt
+        velocity_bias(pstate, pos, v + bias, active, tau, dt, out)
+    assert np.allclose(out, bias, atol=1e-6)
+    velocity_bias(pstate, pos, v, np.array([True, False]), 0.0, dt, out)
+    assert np.all(out == 0.0)
+
+
+def test_the_delay_compensated_step_flies_a_delayed_vehicle_without_ringing():
+    """Closed loop through the Python `Mission` (as the ground station runs it) with the
+    vehicle model, telemetry a tick old: the ring around a still target settles to within
+    a few cm with the compensation, and rings by a dozen cm without it."""
+    def fly(params):
+        n = 4
+        m = Mission(params, n)
+        v = VehicleModel(VehicleParams(), n=n)
+        a = np.arange(n) * np.pi / 2 + 0.3
+        v.reset(np.stack([2.5 * np.cos(a), 2.5 * np.sin(a), np.full(n, 3.0)], 1))
+        tpos = np.array([0.0, 0.0, 3.0])
+        old = (v.pos.copy(), v.vel.copy())
+        d = []
+        for k in range(int(25 / params.dt)):
+            out = m.step(k * params.dt, old[0], old[1], tpos, np.zeros(3))
+            old = (v.pos.copy(), v.vel.copy())
+            v.step(out.commands, params.dt)
+            d.append(np.linalg.norm(v.pos - tpos, axis=1))
+        d = np.array(d[-int(10 / params.dt):])
+        return float(np.sqrt(((d - d.mean(0)) ** 2).mean(0)).max())
+
+    assert fly(MissionParams()) < 0.03
+    assert fly(MissionParams.for_method("swarmcap", predict=False, bias_tau=0.0,
+                                        pipeline={"tube": "paper", "k3": 2.0,
+                                                  "k_vel": 1.5, "deficit_ff": False})) > 0.1
+
+
+def test_new_vehicle_model_restarts_the_predictor():
+    m = Mission(MissionParams(), 2)
+    pos = np.array([[3.0, 0, 3], [-3.0, 0, 3]])
+    m.step(0.0, pos, np.zeros((2, 3)), np.array([0.0, 0, 3]), np.zeros(3))
+    assert m.pstate[:, -1].any() or m.pstate.any()
+    m.set_params(MissionParams().replace(vehicle={"delay_h": 0.1}))
+    assert not m.pstate.any()

@@ -105,3 +105,19 @@ def test_refuses_bad_settings_and_estimates_before_a_fix():
         TargetFilter(q=0.0)
     with pytest.raises(RuntimeError, match="no fix"):
         TargetFilter().estimate(0.0)
+
+
+def test_the_compiled_filter_matches_the_python_one_without_the_gate():
+    from mission.tracking import cv_filter_step
+
+    rng = np.random.default_rng(4)
+    f = TargetFilter(q=1.0, r=0.01, gate=None)
+    x, P = np.zeros((3, 2)), np.zeros((3, 3))
+    dt = 0.03
+    for k in range(200):
+        t = k * dt
+        z = np.array([np.cos(t), np.sin(t), 0.1 * t]) * 3 + rng.normal(0, 0.01, 3)
+        f.update(t, z)
+        cv_filter_step(x, P, z, dt, 1.0, 0.01)
+    np.testing.assert_allclose(x[:, 0], f.x[:3], atol=1e-6)
+    np.testing.assert_allclose(x[:, 1], f.x[3:], atol=1e-4)

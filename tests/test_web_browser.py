@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest_sitl import free_base_port
 
 CHROMIUM = os.environ.get("SWARMCAP_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
 if not Path(CHROMIUM).exists():
@@ -44,7 +45,8 @@ class Sim:
     def __init__(self, tmp: Path, *args: str) -> None:
         self.log = tmp / "sim.log"
         self.proc = subprocess.Popen(
-            [str(SWARMCAP), "sim", "--duration", "300", "--port", str(free_port()), *args],
+            [str(SWARMCAP), "sim", "--duration", "300", "--port", str(free_port()),
+             "--base-port", str(free_base_port(5)), *args],
             stdout=self.log.open("w"), stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             cwd=tmp)  # its recording goes to tmp/recordings/
         deadline = time.monotonic() + 120  # numba compiles first when mission/ changed

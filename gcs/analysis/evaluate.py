@@ -45,6 +45,8 @@ def run_chunk(method: str, n: int, seeds: list[int], overrides: dict[str, Any],
             "min_sep": r.min_separation, "collisions": r.collisions,
             "first_pipeline": r.first_pipeline_time, "gap_error": r.gap_error,
             "fail": r.fail_reason, "iterations": r.game_iterations,
+            "ring_wobble": r.ring_wobble, "hold_filtered": r.hold_filtered,
+            "target_speed_mean": r.target_speed_mean, "target_speed_max": r.target_speed_max,
         })
     return out
 
@@ -86,6 +88,10 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     pm_m, pm_lo, pm_hi = _mean_ci(pm)
     pt_m, pt_lo, pt_hi = _mean_ci(pt)
     fp_m, _, _ = _mean_ci(np.array([r["first_pipeline"] for r in rows], float))
+    col = lambda key, sel=None: np.array(  # noqa: E731
+        [r.get(key, math.nan) for r in rows], float)[ok if sel else slice(None)]
+    wob = col("ring_wobble", True)
+    wob = wob[np.isfinite(wob)]
     lo, hi = _wilson(k, n)
     return {
         "episodes": n, "successes": k, "success_rate": k / n if n else math.nan,
@@ -100,9 +106,28 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "first_pipeline_mean_s": fp_m,
         "final_gap_error_mean": float(np.mean([r["gap_error"] for r in rows])),
         "game_iterations_mean": float(np.mean([r["iterations"] for r in rows])),
+        # the ring held after the capture (episodes flown with a hold): mean and worst
+        "ring_wobble_rms_m": float(wob.mean()) if len(wob) else math.nan,
+        "ring_wobble_max_m": float(wob.max()) if len(wob) else math.nan,
+        "hold_filter_corrections_mean": float(np.mean(col("hold_filtered", True)))
+        if k else math.nan,
+        "target_speed_mean_mps": float(np.nanmean(col("target_speed_mean"))) if n else math.nan,
+        "target_speed_max_mps": float(np.nanmax(col("target_speed_max"))) if n else math.nan,
         "failures": fails,
         "capture_times_s": ct.tolist(),
     }
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One row of an evaluation: `method` at `n` capture UAVs with these mission
+    overrides (e.g. the target) and simulator options (e.g. the vehicle flown)."""
+
+    key: tuple
+    method: str
+    n: int
+    overrides: dict[str, Any]
+    options: SimOptions
 
 
 @dataclass
@@ -113,25 +138,36 @@ class Plan:
     seed: int
     overrides: dict[str, Any]
     options: SimOptions
+    cells: list[Cell] | None = None  # default: every method at every N, keyed (method, N)
+
+    def all_cells(self) -> list[Cell]:
+        if self.cells is not None:
+            return self.cells
+        return [Cell((m, n), m, n, self.overrides, self.options)
+                for n in self.pursuers for m in self.methods]
 
 
 def _tasks(plan: Plan):
-    for n in plan.pursuers:
-        for m in plan.methods:
-            for start in range(0, plan.episodes, CHUNK):
-                eps = range(start, min(plan.episodes, start + CHUNK))
-                yield (m, n), [episode_seed(plan.seed, e) for e in eps]
+    for c in plan.all_cells():
+        for start in range(0, plan.episodes, CHUNK):
+            eps = range(start, min(plan.episodes, start + CHUNK))
+            yield c, [episode_seed(plan.seed, e) for e in eps]
 
 
 def _warm_up(plan: Plan) -> None:
     """Compile (or load from numba's cache) once here, before workers load the cache."""
-    for m in {variant_params(x, plan.overrides).game.solver: x for x in plan.methods}.values():
-        run_chunk(m, 2, [0], plan.overrides, SimOptions(timeout=0.3))
+    first = {}
+    for c in plan.all_cells():
+        first.setdefault(variant_params(c.method, c.overrides).game.solver, c)
+    for c in first.values():
+        run_chunk(c.method, 2, [0], c.overrides, dataclasses.replace(c.options, timeout=0.3,
+                                                                     hold=0.0))
 
 
 def run(plan: Plan, scheduler: str | None = None, workers: int | None = None,
-        progress: bool = True) -> dict[tuple[str, int], list[dict[str, Any]]]:
-    """Every episode of the plan; results keyed by (method, N), in episode order."""
+        progress: bool = True) -> dict[tuple, list[dict[str, Any]]]:
+    """Every episode of the plan; results keyed by the cells' keys (by default
+    (method, N)), in episode order."""
     from tqdm import tqdm
 
     tasks = list(_tasks(plan))
@@ -141,9 +177,9 @@ def run(plan: Plan, scheduler: str | None = None, workers: int | None = None,
     _warm_up(plan)
     workers = workers or os.cpu_count() or 1
     if scheduler is None and workers == 1:
-        for q, (key, seeds) in enumerate(tasks):
-            results.setdefault(key, []).append(
-                (q, run_chunk(key[0], key[1], seeds, plan.overrides, plan.options)))
+        for q, (c, seeds) in enumerate(tasks):
+            results.setdefault(c.key, []).append(
+                (q, run_chunk(c.method, c.n, seeds, c.overrides, c.options)))
             bar.update(len(seeds))
     else:
         from dask.distributed import Client, LocalCluster, as_completed
@@ -161,10 +197,10 @@ def run(plan: Plan, scheduler: str | None = None, workers: int | None = None,
                     raise EvalError(f"cannot reach scheduler {scheduler}: {e}") from None
             with client:
                 futs = {}
-                for q, (key, seeds) in enumerate(tasks):
-                    f = client.submit(run_chunk, key[0], key[1], seeds, plan.overrides,
-                                      plan.options, pure=False)
-                    futs[f] = (q, key, len(seeds))
+                for q, (c, seeds) in enumerate(tasks):
+                    f = client.submit(run_chunk, c.method, c.n, seeds, c.overrides,
+                                      c.options, pure=False)
+                    futs[f] = (q, c.key, len(seeds))
                 for f in as_completed(futs):
                     q, key, k = futs[f]
                     results.setdefault(key, []).append((q, f.result()))
@@ -197,6 +233,9 @@ def table(stats: dict[str, dict[str, Any]], title: str) -> str:
          lambda s: _fmt(s["path_length_total_mean_m"], s["path_length_total_ci95_m"], 1)),
         ("collisions", lambda s: str(s["collisions"])),
         ("min separation (m)", lambda s: _fmt(s["min_separation_m"])),
+        ("target speed mean / max (m/s)",
+         lambda s: f"{_fmt(s['target_speed_mean_mps'])} / {_fmt(s['target_speed_max_mps'])}"),
+        ("ring wobble RMS, held (m)", lambda s: _fmt(s["ring_wobble_rms_m"], digits=3)),
         ("first pipeline entry (s)", lambda s: _fmt(s["first_pipeline_mean_s"])),
         ("failures", lambda s: ", ".join(f"{k} {v}" for k, v in s["failures"].items()) or "-"),
     ]
@@ -212,7 +251,7 @@ def public(s: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in s.items() if k != "capture_times_s"}
 
 
-__all__ = ["EvalError", "Plan", "episode_seed", "figures", "public", "run", "summarise",
+__all__ = ["Cell", "EvalError", "Plan", "episode_seed", "figures", "public", "run", "summarise",
            "table"]
 
 

@@ -18,6 +18,7 @@ def _lazy(module: str, name: str = "main"):
 
 def build_parser() -> argparse.ArgumentParser:
     from gcs.cli.analysis import add_bench_arguments, add_eval_arguments
+    from gcs.cli.fit import add_fit_arguments
     from gcs.cli.flight import add_fly_arguments, add_sim_arguments
     from gcs.cli.log import add_replay_arguments, add_report_arguments
     from gcs.cli.sitl import add_arguments as add_sitl_arguments
@@ -44,6 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
          add_replay_arguments, _lazy("gcs.cli.log", "main_replay")),
         ("report", "metrics, plots and a summary of a recorded flight", add_report_arguments,
          _lazy("gcs.cli.log", "main_report")),
+        ("fit", "fit the vehicle model to recorded flights (--out vehicle.toml)",
+         add_fit_arguments, _lazy("gcs.cli.fit", "main_fit")),
         ("bench", "time one full mission step, numba vs plain numpy", add_bench_arguments,
          _lazy("gcs.cli.analysis", "main_bench")),
     ]

@@ -4,24 +4,26 @@ cost of one mission step. Bad arguments are refused in one line (exit 2)."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from gcs.analysis.bench import GOALS, bench_row
-from gcs.analysis.evaluate import EvalError, Plan, figures, public, run, summarise, table
 from mission.methods import VARIANTS, variant_params
 from mission.params import TARGET_STRATEGIES, ParamError, load_params, read_toml
-from mission.sim import SimOptions
+
+if TYPE_CHECKING:
+    from gcs.analysis.evaluate import Plan
 
 __all__ = ["add_bench_arguments", "add_eval_arguments", "main_bench", "main_eval"]
 
 
 def add_eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=1000, help="episodes per method and N")
-    p.add_argument("--pursuers", type=int, nargs="+", default=[4],
-                   help="capture-UAV counts (several give the scaling table)")
+    p.add_argument("--pursuers", type=int, nargs="+", default=None,
+                   help="capture-UAV counts (several give the scaling table; default 4, "
+                        "with --robustness 4 16)")
     p.add_argument("--method", nargs="+", default=["swarmcap"],
                    help=f"methods, or 'all' (known: {', '.join(VARIANTS)})")
     p.add_argument("--seed", type=int, default=1)
@@ -37,13 +39,27 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--target", choices=TARGET_STRATEGIES, default=None,
                    help="target strategy (default: game)")
     p.add_argument("--timeout", type=float, default=None, help="episode timeout, s")
-    p.add_argument("--noise", type=float, default=0.0, help="position noise std, m")
+    p.add_argument("--noise", type=float, default=0.0,
+                   help="position noise std of every fix, m: the mission then sees a Kalman "
+                        "filter's estimates, as with motion capture")
     p.add_argument("--gust", type=float, default=0.0, help="wind gust std, m/s")
+    p.add_argument("--robustness", action="store_true",
+                   help="the robustness table of one method: targets game, flee, straight, "
+                        "random x vehicles fitted, lag x1.5, delay +60 ms, gain x0.8 x N")
+    p.add_argument("--vehicle", metavar="VEHICLE.toml", default=None,
+                   help="the vehicle model flown and predicted with (swarmcap fit --out; "
+                        "default: the PX4 SIH fit)")
+    p.add_argument("--hold", type=float, default=None,
+                   help="s flown on after the capture to measure the ring's wobble "
+                        "(default 0; 30 with --robustness)")
     p.add_argument("--sweep-episodes", type=int, default=100,
                    help="episodes per point of the success-vs-N plot")
 
 
 def _plan(args: argparse.Namespace) -> Plan:
+    from gcs.analysis.evaluate import EvalError, Plan
+    from mission.sim import SimOptions
+
     methods = list(VARIANTS) if args.method == ["all"] else [
         m for arg in args.method for m in arg.split(",") if m]
     for m in methods:
@@ -51,6 +67,12 @@ def _plan(args: argparse.Namespace) -> Plan:
             raise EvalError(f"unknown method {m!r} (known: all, {', '.join(VARIANTS)})")
     if args.episodes <= 0:
         raise EvalError(f"--episodes {args.episodes}: must be > 0")
+    if args.pursuers is None:
+        args.pursuers = [4, 16] if args.robustness else [4]
+    if args.robustness and len(methods) != 1:
+        raise EvalError(f"--robustness: one method at a time (got {', '.join(methods)})")
+    if args.hold is not None and not (math.isfinite(args.hold) and 0 <= args.hold <= 600):
+        raise EvalError(f"--hold {args.hold}: must be a number of seconds in [0, 600]")
     for n in args.pursuers:
         if not 1 <= n <= 256:
             raise EvalError(f"--pursuers {n}: must be in 1..256")
@@ -71,23 +93,56 @@ def _plan(args: argparse.Namespace) -> Plan:
         overrides.setdefault("capture", {})["gap_tolerance"] = args.gap_tolerance
     if args.target is not None:
         overrides.setdefault("target", {})["strategy"] = args.target
+    vehicle = None
+    if args.vehicle:
+        from gcs.config import ConfigError, load_vehicle
+
+        try:
+            vehicle = load_vehicle(args.vehicle)
+        except (ConfigError, OSError) as e:
+            raise EvalError(f"--vehicle: {e}") from None
+        overrides["vehicle"] = dataclasses.asdict(vehicle)  # the mission predicts with it
     for m in methods:
         variant_params(m, overrides)  # validates, naming the field
-    opts = SimOptions(timeout=args.timeout, noise_std=args.noise, gust_std=args.gust)
+    opts = SimOptions(timeout=args.timeout, noise_std=args.noise, gust_std=args.gust,
+                      hold=args.hold or 0.0, wobble_window=max(args.hold or 30.0, 1.0))
+    if vehicle is not None:
+        opts = dataclasses.replace(opts, vehicle=vehicle)
+    if args.robustness:
+        from gcs.analysis import robustness
+
+        base = variant_params(methods[0], overrides).vehicle
+        hold = robustness.HOLD if args.hold is None else args.hold
+        return robustness.plan(methods[0], args.episodes, args.seed, overrides, opts, base,
+                               list(args.pursuers), hold)
     return Plan(methods, list(args.pursuers), args.episodes, args.seed, overrides, opts)
 
 
 def main_eval(args: argparse.Namespace) -> int:
+    from gcs.analysis.evaluate import EvalError, figures, public, run, summarise, table
+
     try:
         plan = _plan(args)
         results = run(plan, args.scheduler, args.workers, progress=not args.json)
     except (EvalError, ParamError, ValueError) as e:
         print(f"swarmcap eval: {e}", file=sys.stderr)
         return 2
-    stats = {key: summarise(rows) for key, rows in results.items()}
     tol = variant_params(plan.methods[0], plan.overrides).capture
     rule = (f"success: every UAV within r_l +- r_x, every gap within +-{tol.gap_tolerance:.0%} "
             f"of even, held {tol.dwell:g} s; timeout {tol.timeout:g} s")
+    if args.robustness:
+        from gcs.analysis import robustness
+
+        rows = robustness.rows(results, plan)
+        if args.json:
+            print(json.dumps(rows, indent=2, allow_nan=True))
+        else:
+            print(robustness.table(rows, f"\nrobustness of {plan.methods[0]}: "
+                                         f"{plan.episodes} episodes per row, seed {plan.seed}, "
+                                         f"ring held {plan.options.hold:g} s after the "
+                                         f"capture; {rule}"))
+        return 0
+    stats = {key: summarise(rows) for key, rows in results.items()}
     if args.json:
         first = plan.pursuers[0]
         out = {
@@ -119,6 +174,8 @@ def add_bench_arguments(b: argparse.ArgumentParser) -> None:
 
 
 def main_bench(args: argparse.Namespace) -> int:
+    from gcs.analysis.bench import GOALS, bench_row
+
     if args.ticks < 5:
         print("swarmcap bench: --ticks must be >= 5", file=sys.stderr)
         return 2

@@ -17,11 +17,11 @@ import math
 import sys
 from pathlib import Path
 
-from gcs.cli.run import FlyOptions, ViewOptions, fly, sim_layout, sim_mocap
-from gcs.config import ConfigError, load_config
-from gcs.flight.link import LinkError
 from gcs.flight.outcome import EXIT_BAD_INPUT, EXIT_NOT_STARTED, exit_code
-from sitl.spec import PX4_BASE_PORT
+from sitl.ports import PX4_BASE_PORT
+
+# The flight's modules (MAVSDK, numba's kernels) are imported when a command runs, not
+# when the command line is parsed: `swarmcap --help` stays quick.
 
 __all__ = ["add_fly_arguments", "add_sim_arguments", "main_fly", "main_sim"]
 
@@ -35,7 +35,14 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
                    help="the simulated motion capture as every vehicle's position source "
                         "(EKF2 vision, GPS off) and the target seen through it")
     p.add_argument("--vehicle", metavar="VEHICLE.toml", default=None,
-                   help="the simulated vehicles' response model (swarmcap fit --out)")
+                   help="the simulated vehicles' response model (swarmcap fit --out), "
+                        "which the mission also predicts with")
+    p.add_argument("--method", default="swarmcap", metavar="VARIANT",
+                   help="the method flown, a variant of mission/methods.py (default "
+                        "swarmcap; e.g. paper, swarmcap-recorded)")
+    p.add_argument("--target", default=None, metavar="STRATEGY",
+                   help="the target's strategy (default game; flee, straight, random, "
+                        "still)")
     p.add_argument("--base-port", type=int, default=PX4_BASE_PORT,
                    help="offboard port of the first simulated vehicle (default 14540, as "
                         "PX4 SITL); another one lets two sims run side by side")
@@ -89,7 +96,8 @@ def _bad(args: argparse.Namespace) -> str | None:
     return None
 
 
-def _options(args: argparse.Namespace, kind: str, **kw) -> FlyOptions:
+def _options(args: argparse.Namespace, kind: str, **kw):
+    from gcs.cli.run import FlyOptions, ViewOptions
     from gcs.log.writer import default_path
 
     record = None if args.no_record else (args.record or default_path(kind=kind))
@@ -134,6 +142,9 @@ def _finish(summary: dict, as_json: bool) -> int:
 
 
 def main_sim(args: argparse.Namespace) -> int:
+    from gcs.cli.run import fly, sim_layout, sim_mocap
+    from gcs.config import ConfigError
+    from gcs.flight.link import LinkError
     from sitl.swarm import SimSwarm
 
     bad = _bad(args)
@@ -156,6 +167,12 @@ def main_sim(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     cfg, specs = sim_layout(args.pursuers, base_port=args.base_port, mocap=args.mocap,
                             failsafe="px4", **spec_kw)
+    if args.method != "swarmcap" or args.target or args.vehicle:
+        try:
+            cfg = _with_method(cfg, args.method, args.target, spec_kw.get("model"))
+        except ValueError as e:
+            print(f"swarmcap sim: {e}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     log = None if args.json else print
     try:
         with SimSwarm(specs) as swarm:
@@ -168,7 +185,30 @@ def main_sim(args: argparse.Namespace) -> int:
     return _finish(summary, args.json)
 
 
+def _with_method(cfg, method: str, target: str | None, vehicle):
+    """cfg with its mission replaced by the variant `method` in the same arena, against
+    `target`, predicting with `vehicle` (None: the default model)."""
+    import dataclasses
+
+    from mission.methods import VARIANTS, variant_params
+
+    if method not in VARIANTS:
+        raise ValueError(f"--method {method!r}: unknown (known: {', '.join(VARIANTS)})")
+    m = cfg.mission
+    over = {"arena": {"lo": list(m.arena.lo), "hi": list(m.arena.hi)},
+            "target": {**dataclasses.asdict(m.target), "waypoints": list(m.target.waypoints)}}
+    if target is not None:
+        over["target"]["strategy"] = target
+    if vehicle is not None:
+        over["vehicle"] = dataclasses.asdict(vehicle)
+    return dataclasses.replace(cfg, mission=variant_params(method, over))  # names the field
+
+
 def main_fly(args: argparse.Namespace) -> int:
+    from gcs.cli.run import fly
+    from gcs.config import ConfigError, load_config
+    from gcs.flight.link import LinkError
+
     bad = _bad(args)
     if bad:
         print(f"swarmcap fly: {bad}", file=sys.stderr)

@@ -10,11 +10,7 @@ import signal
 import sys
 from pathlib import Path
 
-from gcs.log.markdown import fmt as _f
-from gcs.log.markdown import write_report
-from gcs.log.metrics import flight_metrics
 from gcs.log.reader import RecordingError, read_recording
-from gcs.log.replay import serve
 
 __all__ = ["add_replay_arguments", "add_report_arguments", "main_replay", "main_report"]
 
@@ -34,6 +30,8 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main_replay(args: argparse.Namespace) -> int:
+    from gcs.log.replay import serve
+
     try:
         rec = read_recording(args.file)
         if not len(rec):
@@ -75,13 +73,17 @@ def _line(x) -> str:
 
 
 def main_report(args: argparse.Namespace) -> int:
+    from gcs.log.markdown import fmt as _f
+    from gcs.log.markdown import write_report
+    from gcs.log.metrics import flight_metrics
+
     src = Path(args.file)
     try:
         rec = read_recording(src)
     except RecordingError as e:
         print(f"swarmcap report: {_line(e)}", file=sys.stderr)
         return 2
-    if not len(rec):
+    if not len(rec) and not rec.events:
         why = f"truncated ({rec.problem}) " if rec.truncated else ""
         print(f"swarmcap report: {_line(f'{src}: {why}before its first complete control tick')}"
               ": nothing to report", file=sys.stderr)

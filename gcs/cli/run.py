@@ -23,7 +23,7 @@ from gcs.flight.lifecycle import Flight
 from gcs.flight.link import close_all, connect, connect_isolated
 from gcs.flight.px4params import failsafe_rules
 from mission.params import from_dict as mission_from_dict
-from sitl.spec import PX4_BASE_PORT
+from sitl.ports import PX4_BASE_PORT
 
 __all__ = ["FlyOptions", "SIM_MOCAP", "ViewOptions", "fly", "sim_layout", "sim_mocap"]
 
@@ -68,9 +68,8 @@ async def fly(cfg: GcsConfig, opts: FlyOptions = FlyOptions(), log=print) -> dic
     def say(text: str) -> None:
         print(text, file=sys.stdout if log else sys.stderr, flush=True)
 
-    linked = GcsConfig(cfg.linked, cfg.flight, cfg.mission, cfg.world, cfg.mocap)
     # one MAVSDK per link with mocap, so each vision pose reaches its own vehicle only
-    instances, links = await (connect_isolated if cfg.mocap else connect)(linked)
+    instances, links = await (connect_isolated if cfg.mocap else connect)(cfg)
     rec = None
     async with contextlib.AsyncExitStack() as stack:
         stack.push_async_callback(close_all, instances, links)

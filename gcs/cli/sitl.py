@@ -23,12 +23,12 @@ import threading
 import time
 from pathlib import Path
 
-from gcs.config import arena_for, swarm_config_text, swarm_vehicles
 from mission.frames import GeoRef
-from sitl.faults import Faults
+from sitl.ports import PX4_BASE_PORT, offboard_port
 from sitl.px4 import Px4NotFound, px4_build, start_instances, stop_instances
-from sitl.spec import PX4_BASE_PORT, offboard_port, px4_specs
-from sitl.swarm import SimSwarm
+
+# The vehicles' modules (numba's kernels) are imported when a command runs, not when the
+# command line is parsed.
 
 __all__ = ["add_arguments", "add_px4_arguments", "main", "main_px4"]
 
@@ -97,7 +97,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _specs(args: argparse.Namespace):
     """The vehicles the arguments describe (ValueError naming what is wrong)."""
-    from sitl.faults import parse_fault
+    from sitl.faults import Faults, parse_fault
+    from sitl.spec import px4_specs
 
     scheduled: dict[int, list[tuple[str, float]]] = {}
     for text in args.fault:
@@ -129,7 +130,7 @@ def _specs(args: argparse.Namespace):
     return out
 
 
-def read_faults(swarm: SimSwarm, lines, log=print) -> None:
+def read_faults(swarm, lines, log=print) -> None:
     """Apply a fault `SYSID:KIND` per line of `lines` at once (until they end)."""
     from sitl.faults import parse_fault
 
@@ -148,7 +149,7 @@ def read_faults(swarm: SimSwarm, lines, log=print) -> None:
         log(f"fault: vehicle {sid} {kind} from {now:.2f} s", flush=True)
 
 
-def write_states(swarm: SimSwarm, f) -> None:
+def write_states(swarm, f) -> None:
     """One line of ground truth: every vehicle's true world ENU position, armed, mode."""
     def read():
         return [{"sysid": v.system_id,
@@ -164,6 +165,9 @@ def write_states(swarm: SimSwarm, f) -> None:
 def main(args: argparse.Namespace) -> int:
     """Run the vehicles until Ctrl-C / SIGTERM (or --duration); 0 on a clean stop, 2 on
     bad input, 1 when the ports cannot be opened."""
+    from gcs.config import arena_for, swarm_config_text, swarm_vehicles
+    from sitl.swarm import SimSwarm
+
     try:
         specs = _specs(args)
         georef = GeoRef(args.lat, args.lon, args.alt)
@@ -234,6 +238,8 @@ def main(args: argparse.Namespace) -> int:
 
 def write_config(path: Path, n: int, spacing: float, host: str = "127.0.0.1") -> None:
     """The ground station's configuration: instance i offset i * spacing m east."""
+    from gcs.config import arena_for, swarm_config_text, swarm_vehicles
+
     spawns = [(i * spacing, 0.0, 0.0) for i in range(n)]
     urls = [f"udpin://{host}:{offboard_port(i)}" for i in range(n)]
     path.write_text(swarm_config_text(swarm_vehicles(spawns, [i + 1 for i in range(n)], urls),

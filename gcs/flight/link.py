@@ -326,10 +326,10 @@ def quiet_mavsdk() -> None:
 
 
 async def connect(cfg: GcsConfig, timeout: float = 15.0):
-    """A MAVSDK ground station with every configured vehicle discovered by system id.
-
-    Returns ([mavsdk], {name: VehicleLink}); LinkError lists the vehicles not found."""
-    return await _connect(cfg, [list(cfg.vehicles)], timeout)
+    """A MAVSDK ground station with every linked vehicle of `cfg` (a target seen only by
+    the mocap has none) discovered by system id: ([mavsdk], {name: VehicleLink});
+    LinkError lists the vehicles not found."""
+    return await _connect(cfg, [list(cfg.linked)], timeout)
 
 
 async def connect_isolated(cfg: GcsConfig, timeout: float = 15.0):
@@ -342,7 +342,7 @@ async def connect_isolated(cfg: GcsConfig, timeout: float = 15.0):
     the last one, and drifted metres away). One instance per link keeps each pose on its
     vehicle's link (the configuration refuses mocap vehicles sharing a URL)."""
     groups: dict[str, list[VehicleConfig]] = {}
-    for v in cfg.vehicles:
+    for v in cfg.linked:
         groups.setdefault(v.url, []).append(v)
     return await _connect(cfg, list(groups.values()), timeout)
 

@@ -88,7 +88,12 @@ class MavsdkSink:
                 time_usec, pos, m.AngleBody(roll, pitch, yaw), cov, reset_counter))
 
     def close(self) -> None:
-        self._plugin.destroy()
+        """Best effort at shutdown: a plugin that cannot be destroyed (its MAVSDK already
+        gone) must not keep the fusion from closing the other vehicles' sinks."""
+        try:
+            self._plugin.destroy()
+        except Exception:  # noqa: BLE001 (MAVSDK's own error types)
+            pass
 
 
 class MocapTarget:

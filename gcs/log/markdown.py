@@ -42,6 +42,14 @@ def _cell(text: str) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
+def _wobble(m: dict) -> str:
+    """The ring wobble cell: the worst UAV's, then each UAV's."""
+    if not m["ring_wobble_worst_uav"]:
+        return "-"
+    each = ", ".join(f"{c} {fmt(v)}" for c, v in m["ring_wobble_rms_per_uav_m"].items())
+    return f"{fmt(m['ring_wobble_rms_m'], 'm')} ({m['ring_wobble_worst_uav']}; {each})"
+
+
 def markdown(rec: Recording, m: dict, images: list[tuple[str, str]]) -> str:
     """The report's Markdown: what was flown, the metrics, per UAV, events, figures."""
     lo = m["loop"]
@@ -59,6 +67,8 @@ def markdown(rec: Recording, m: dict, images: list[tuple[str, str]]) -> str:
          f"{m['path_length_total_m']:.1f} m / {fmt(m['path_length_mean_m'], 'm')}"),
         ("minimum separation (capture UAVs and target)", closest),
         (f"collisions (closer than {m['min_separation_limit_m']:g} m)", coll),
+        (f"ring wobble RMS, last {m['ring_wobble_window_s']:g} s: worst UAV (each)",
+         _wobble(m)),
         ("first pipeline entry", fmt(m["first_pipeline_s"], "s")),
         ("ring gap error at capture", fmt(m["gap_error_at_capture"], "", 3)),
         ("safety-filter corrections (ticks)",

@@ -3,7 +3,8 @@
 `flight_metrics` (pure, from a gcs.log.reader.Recording): success (the target captured),
 capture time, path length per capture UAV until capture (or the end), minimum pairwise
 separation over the capture UAVs still in the mission and the target, collisions (pairs
-closer than the flight's minimum separation), the ring's wobble; and what only a real
+closer than the flight's minimum separation), the ring's wobble (`ring_wobble`: each UAV's
+RMS distance-to-target variation over the last WOBBLE_WINDOW s); and what only a real
 flight has: time per phase and mode, loop timing, telemetry age, safety-filter
 corrections, events.
 """
@@ -22,9 +23,6 @@ from mission.capture import PHASE_NAMES, PIPELINE, gap_error
 
 MAX_COLLISIONS_LISTED = 20
 WOBBLE_WINDOW = 30.0  # s at the end of a flight over which the ring wobble is measured
-
-
-MAX_EVENTS = 200  # rows of the Markdown event table
 
 
 def timeline(rec: Recording) -> np.ndarray:
@@ -67,6 +65,27 @@ def capture_tick(rec: Recording) -> int | None:
     """Index of the first tick that reports the capture, None if none does."""
     k = np.flatnonzero(rec.captured)
     return int(k[0]) if len(k) else None
+
+
+def ring_wobble(rec: Recording, window: float = WOBBLE_WINDOW,
+                tp: np.ndarray | None = None) -> np.ndarray:
+    """(N,) each capture UAV's ring wobble, m: over the last `window` s of the recording,
+    the RMS of (its distance to the target minus its mean distance), over the ticks where
+    it counts (in the mission, both positions known); NaN for a UAV with none."""
+    n = rec.n
+    if not len(rec):
+        return np.full(n, np.nan)
+    tp = timeline(rec) if tp is None else tp
+    ok = valid_mask(rec)
+    last = tp >= tp[-1] - window
+    d = np.linalg.norm(rec.position[last, :n] - rec.position[last, n:], axis=2)
+    use = ok[last, :n] & ok[last, n:]
+    out = np.full(n, np.nan)
+    for i in range(n):
+        x = d[use[:, i], i]
+        if len(x):
+            out[i] = float(np.sqrt(np.mean((x - x.mean()) ** 2)))
+    return out
 
 
 def nanmin_rows(d: np.ndarray) -> np.ndarray:
@@ -147,6 +166,8 @@ def flight_metrics(rec: Recording) -> dict:
         warnings.simplefilter("ignore", RuntimeWarning)
         max_speed = np.nanmax(speed, axis=0) if k else np.full(len(names), np.nan)
         last_dist = dist[kc if success else k - 1] if k else np.full(n, np.nan)
+    wobble = ring_wobble(rec, tp=tp)
+    worst = int(np.nanargmax(wobble)) if np.isfinite(wobble).any() else None
     wall = np.asarray(rec.wall, float) / 1e9
     jitter = np.abs(np.diff(wall) - rec.dt) * 1e3
     events = Counter(kind for _, kind, _ in rec.events)
@@ -174,6 +195,10 @@ def flight_metrics(rec: Recording) -> dict:
         "min_separation_m": min_sep, "closest_pair": closest, "closest_time_s": closest_t,
         "min_separation_tick_median_m": _pct(per_tick, 50),
         "min_separation_limit_m": limit,
+        "ring_wobble_rms_m": float(wobble[worst]) if worst is not None else math.nan,
+        "ring_wobble_worst_uav": rec.captures[worst] if worst is not None else "",
+        "ring_wobble_rms_per_uav_m": dict(zip(rec.captures, wobble.tolist(), strict=True)),
+        "ring_wobble_window_s": WOBBLE_WINDOW,
         "collisions": len(collisions), "collision_ticks": int(below.sum()),
         "collision_list": collisions[:MAX_COLLISIONS_LISTED],
         "phase_time_s": phase_time, "mode_time_s": mode_time,

@@ -3,7 +3,8 @@
 `read_recording(path)` streams the file record by record, so a file cut short (a process
 killed mid-flight, a copy interrupted) reads up to its last complete chunk: the result says
 `truncated` and how far it got. A file that is not MCAP, or holds none of our topics,
-raises RecordingError with a one-line message.
+raises RecordingError with a one-line message. A flight that ended before its first
+control tick (a refused take-off, say) is still a recording: no ticks, but its events.
 """
 
 from __future__ import annotations
@@ -200,7 +201,7 @@ def _read(path: Path, fp) -> Recording:
     names = captures + [target]
     need = [MISSION, LOOP] + [state_topic(v) for v in names]
     rows = [ticks[k] for k in sorted(ticks) if all(t in ticks[k] for t in need)]
-    if not rows and not truncated:
+    if not rows and not events and not truncated:
         missing = [t for t in need if not any(t in r for r in ticks.values())]
         raise RecordingError(f"{path}: a swarmcap recording without control ticks "
                              f"(missing {', '.join(missing) or 'every tick'})")

@@ -123,6 +123,7 @@ class Recorder(Observer):
         self.tick_seconds: list[float] = []  # time each on_tick took in the control loop
         self.dropped = 0
         self.error: str | None = None
+        self._k = 0  # the file's own tick count: control runs restart theirs
         self._ids: dict[str, int] = {}
         self._register()
         meta = {"schema_version": SCHEMA_VERSION, "captures": ",".join(self.names[:-1]),
@@ -242,7 +243,10 @@ class Recorder(Observer):
 
     def _write_tick(self, r: TickRecord) -> None:
         ns = self.log_time(r.mono)
-        k = r.k
+        # The file's tick number, not the record's: a flight that runs its control loop
+        # more than once (fly, hold, fly again) restarts r.k, and the reader keys by k.
+        k = self._k
+        self._k += 1
         t = round(float(r.t), 4)
         out = r.out
         self._put(MISSION, ns, {
@@ -297,9 +301,9 @@ class Recorder(Observer):
         self._put(TF, ns, {"transforms": transforms})
         if r.mono - self._last_scene >= self._scene_every or k % 60 == 0:
             self._last_scene = r.mono
-            self._put(SCENE, ns, self._scene(ns, r, world_att))
+            self._put(SCENE, ns, self._scene(ns, k, r, world_att))
 
-    def _scene(self, ns: int, r: TickRecord, att) -> dict:
+    def _scene(self, ns: int, k_file: int, r: TickRecord, att) -> dict:
         ents = []
         out = r.out
         for i, name in enumerate(self.names):
@@ -325,7 +329,7 @@ class Recorder(Observer):
             fx.line(outer, (60, 160, 255), kind=1, thickness=1.0, a=0.6)],
             spheres=[fx.sphere(q, 0.1, (20, 20, 200)) for q in pts]
             + [fx.sphere(q, 0.12, (255, 0, 200), 0.8) for q in pred]))
-        if r.k % 60 == 1:  # the fence does not move: every ~2 s is enough to seek to
+        if k_file % 60 == 0:  # a forced scene: the fence does not move, every ~2 s will do
             lo, hi = self.cfg.geofence
             ents.append(fx.entity(ns, "geofence", lines=[fx.line(
                 scene.box_edges(lo, hi).reshape(-1, 3), (200, 60, 60), kind=2,
