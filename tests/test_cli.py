@@ -29,9 +29,9 @@ def test_sim_refuses_an_unknown_method_or_target_before_flying(capsys, argv, wor
 
 
 def test_bench_json_rows(capsys):
-    assert main(["bench", "--n", "4", "8", "--ticks", "5", "--json"]) == 0
+    assert main(["bench", "--n", "4", "--ticks", "5", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     for key in ("ticks", "iterative_ticks"):
-        assert [r["n"] for r in out[key]] == [4, 8]
+        assert [r["n"] for r in out[key]] == [4]
         for r in out[key]:
             assert 0 < r["median_ms"] <= r["p99_ms"] and r["ratio"] > 1

@@ -413,6 +413,13 @@ def test_report_of_a_schema_1_px4_flight(tmp_path, capsys):
     assert "| captured | yes, at 16.83 s |" in md
     assert "collisions (closer than 0.3 m) | 0 |" in md
     assert "| ring wobble RMS, last 30 s: worst UAV (each) | 0.35 m (c1; " in md
+    # what the vehicle model predicted beside what PX4 did
+    assert str(out_dir / "model_vs_flight.png") in out
+    _not_blank(out_dir / "model_vs_flight.png")
+    assert "## The vehicle model against the flight" in md and "| east |" in md
+    line = next(x for x in out.splitlines() if x.startswith("vehicle model against"))
+    east, north, up = (float(x) for x in line.split("up ")[1].split(" m/s")[0].split(" / "))
+    assert max(east, north) < 0.45 and up < 0.25
 
 
 def test_truncated_recording_warns_and_reports_what_was_read(recorded_flight, tmp_path,

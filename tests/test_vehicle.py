@@ -493,3 +493,20 @@ def test_swarmcap_fit_report_names_every_axis():
     text = format_report(r)
     for word in ("east", "north", "up", "drag_h", "1.026 ->", "0.8", "not identified"):
         assert word in text
+
+
+def test_the_reports_model_check_tells_the_flown_model_from_another():
+    from dataclasses import asdict
+
+    from gcs.analysis.model_check import check_model
+
+    truth = replace(VehicleParams(), delay_h=0.12, drag_h=0.7)
+    rec = _flight_record(truth, seconds=30.0)
+    rec.config = {}
+    good, bad = check_model(rec, truth), check_model(rec, VehicleParams())
+    assert good.n_windows >= 4 and set(good.windows) == {"c1"}
+    assert good.rms[:2].max() < 0.03 and bad.rms[:2].min() > 3 * good.rms[:2].max()
+    assert check_model(rec).source.startswith("the default")
+    rec.config = {"mission": {"vehicle": asdict(truth)}}  # what the mission predicted with
+    c = check_model(rec)
+    assert c.source == "the recording's own model" and c.params == truth

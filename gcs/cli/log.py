@@ -98,6 +98,9 @@ def main_report(args: argparse.Namespace) -> int:
     except OSError as e:
         print(f"swarmcap report: cannot write {out}: {e.strerror or e}", file=sys.stderr)
         return 2
+    model = _model_section(rec, out)
+    if model is not None:
+        paths.insert(-2, model[0])
     for p in paths:
         print(p)
     lo = m["loop"]
@@ -111,4 +114,21 @@ def main_report(args: argparse.Namespace) -> int:
           f"{_f(lo['lateness_ms']['p99'])} ms, compute p99 {_f(lo['compute_ms']['p99'])} ms, "
           f"overruns {lo['overruns']}; safety-filter corrections "
           f"{m['safety_filter_corrections']}")
+    if model is not None:
+        print(f"vehicle model against the flight ({model[1]} windows): RMS east/north/up "
+              + " / ".join(f"{x:.3f}" for x in model[2]) + " m/s")
     return 0
+
+
+def _model_section(rec, out: Path):
+    """The model-against-flight figure and section of report.md, or None when the
+    recording has no stretch of offboard flight long enough to replay."""
+    from gcs.analysis.model_check import check_model, markdown_section, write_model_figure
+
+    c = check_model(rec)
+    if not c.n_windows:
+        return None
+    png = write_model_figure(c, out / "model_vs_flight.png")
+    md = out / "report.md"
+    md.write_text(md.read_text() + markdown_section(c, png.name))
+    return png, c.n_windows, c.rms
