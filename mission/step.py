@@ -30,7 +30,6 @@ from mission.assign import cyclic_assign_kernel, greedy_assign_kernel
 from mission.capture import (
     APPROACH,
     CAPTURED,
-    LOST,
     PIPELINE,
     PURSUIT,
     in_capture,
@@ -447,7 +446,3 @@ class Mission:
         """The commands of the last ticks were not flown (the ground station held): the
         predictor restarts from the next measurement, in steady flight."""
         self.pstate[:] = 0.0
-
-    @property
-    def lost(self) -> np.ndarray:
-        return self.phase == LOST

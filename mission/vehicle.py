@@ -92,7 +92,6 @@ G = 9.80665
 (P_KP_H, P_KI_H, P_KD_H, P_DRAG_H, P_ATT_P, P_ATT_TAU, P_DELAY_H, P_A_H_MAX,
  P_KP_V, P_KI_V, P_KD_V, P_DRAG_V, P_LAG_V, P_DELAY_V, P_A_UP_MAX, P_A_DN_MAX,
  P_V_H_MAX, P_V_UP_MAX, P_V_DN_MAX, P_GAIN) = range(20)
-N_PARAMS = 20
 
 # State layout (see the module doc).
 S_I, S_A, S_F, S_R = 0, 3, 6, 9

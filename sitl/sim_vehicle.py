@@ -91,6 +91,25 @@ def _odometry_position(msg) -> tuple[float, float, float] | None:
     return p if all(math.isfinite(c) for c in p) else None
 
 
+# Where target_system sits in the payload of the messages a ground station streams to
+# every vehicle on a shared port (SET_POSITION_TARGET_LOCAL_NED, COMMAND_LONG).
+_TARGET_AT = {84: 50, 76: 30}
+
+
+def _for_another(data: bytes, me: int) -> bool:
+    """A one-message MAVLink 2 datagram addressed to another system: dropped before
+    parsing. PX4 SITL instances from 10 on share one ground-station port, so each gets
+    every vehicle's setpoints; parsing them all in Python is what 33 simulated vehicles
+    cannot afford (PX4 filters them in C++)."""
+    if len(data) < 12 or data[0] != 0xFD:
+        return False
+    at = _TARGET_AT.get(data[7] | data[8] << 8 | data[9] << 16)
+    if at is None or data[1] <= at or len(data) != 12 + data[1] + (13 if data[2] & 1 else 0):
+        return False
+    target = data[10 + at]
+    return target not in (0, me)
+
+
 class _Protocol(asyncio.DatagramProtocol):
     def __init__(self, vehicle: SimVehicle) -> None:
         self.vehicle = vehicle
@@ -340,6 +359,8 @@ class SimVehicle:
             self._process(data)
 
     def _process(self, data: bytes) -> None:
+        if _for_another(data, self.system_id):
+            return
         try:
             messages = self.mav.parse_buffer(data) or []
         except Exception:  # a corrupt datagram: PX4 drops it too

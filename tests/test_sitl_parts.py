@@ -186,3 +186,19 @@ def test_cli_bad_input(capsys):
     assert "unknown parameter" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         _parser().parse_args(["--param", "COM_OF_LOSS_T"])
+
+
+def test_messages_for_another_vehicle_on_a_shared_port_are_dropped_unparsed():
+    from pymavlink.dialects.v20 import common as mav
+
+    from sitl.sim_vehicle import _for_another
+
+    m = mav.MAVLink(None, srcSystem=245, srcComponent=190)
+    sp = mav.MAVLink_set_position_target_local_ned_message(
+        1, 7, 1, 1, 0b0000111111000111, 0, 0, 0, 1.0, 2.0, 0.5, 0, 0, 0, 0, 0).pack(m)
+    cmd = mav.MAVLink_command_long_message(7, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(m)
+    everyone = mav.MAVLink_command_long_message(0, 0, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(m)
+    hb = mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(m)
+    assert _for_another(sp, 3) and _for_another(cmd, 3)
+    assert not (_for_another(sp, 7) or _for_another(cmd, 7) or _for_another(everyone, 3)
+                or _for_another(hb, 3) or _for_another(sp + cmd, 3))

@@ -178,3 +178,22 @@ def test_new_vehicle_model_restarts_the_predictor():
     assert m.pstate[:, -1].any() or m.pstate.any()
     m.set_params(MissionParams().replace(vehicle={"delay_h": 0.1}))
     assert not m.pstate.any()
+
+
+def test_commands_the_ground_station_held_back_are_forgotten():
+    """While the ground station holds, the step's commands are not flown: the predictor
+    must not count them (its copy of PX4's integrator would wind up on them)."""
+    from mission.vehicle import S_I
+
+    def run(forget: bool):
+        m = Mission(MissionParams(), 2)
+        pos = np.array([[6.0, 0, 3], [-6.0, 0, 3]])  # far out: pursuit, full commands
+        for k in range(40):  # the vehicles hover: nothing was flown
+            m.step(0.03 * k, pos, np.zeros((2, 3)), np.array([0.0, 0, 3]), np.zeros(3))
+            if forget:
+                m.forget_commands()
+        m.step(1.2, pos, np.zeros((2, 3)), np.array([0.0, 0, 3]), np.zeros(3))
+        return np.abs(m.pstate[:, S_I:S_I + 3]).max()
+
+    assert run(forget=False) > 0.2  # wound up on commands that never acted
+    assert run(forget=True) < 1e-9  # restarted from the measurement, in steady flight

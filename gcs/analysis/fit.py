@@ -49,8 +49,9 @@ def _vehicle_series(rec: Recording, j: int, latency: float):
     commands (offboard, armed)."""
     c = rec.command[:, j]
     has = np.all(np.isfinite(c), axis=1)
-    mode = np.array([fm[j] == OFFBOARD if j < len(fm) else True for fm in rec.flight_mode])
-    flying = has & mode & rec.armed[:, j]
+    mode = np.array([fm[j] == OFFBOARD if j < len(fm) else True for fm in rec.flight_mode],
+                    dtype=bool)
+    flying = has & mode & rec.armed[:, j].astype(bool)
     tm = rec.t - rec.link_age[:, j] - latency
     v = rec.velocity[:, j]
     ok = np.all(np.isfinite(v), axis=1) & np.isfinite(tm)

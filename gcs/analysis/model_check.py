@@ -69,7 +69,7 @@ def check_model(rec: Recording, params: VehicleParams | None = None) -> ModelChe
         params, src = recorded_model(rec)
     out = ModelCheck(params, src)
     errs = []
-    for w in recording_windows(rec, WINDOW, WINDOW, WARM):
+    for w in recording_windows(rec, WINDOW, WINDOW, WARM) if len(rec.t) else []:
         pred = replay_window(params, w)
         meas = w.vel[w.n_warm:]
         out.windows.setdefault(w.label.split("@")[0], []).append(

@@ -136,6 +136,8 @@ class Control:
                                self._tstate, cmd)
                 self.target_link.send_velocity(cmd)
                 tcmd = cmd
+        else:  # held: PX4 flies none of these, the mission's prediction must not count them
+            self.mission.forget_commands()
         compute = time.monotonic() - now
 
         allp = np.vstack([pos[active], tpos])

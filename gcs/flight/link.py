@@ -23,6 +23,8 @@ synchronous side is the owner and the asyncio side is built on it, not the rever
   call leaves that thread stuck for ever).
 
 World frame ENU; NED only here, at the vehicle boundary: world = origin + enu(local NED).
+
+Long because every MAVSDK call needs its own wrapper (a timeout of ours, a typed error).
 """
 
 from __future__ import annotations
@@ -278,13 +280,19 @@ class VehicleLink:
     async def _param_call(self, what: str, coro):
         task = asyncio.ensure_future(coro)
         self._pending.add(task)
-        task.add_done_callback(self._pending.discard)
+        task.add_done_callback(self._param_done)
         try:
             return await asyncio.wait_for(asyncio.shield(task), self.timeout)
         except TimeoutError:
             raise CommandError(self.name, what, "TIMEOUT") from None
         except ParamError as e:
             raise CommandError(self.name, what, e.result.name) from None
+
+    def _param_done(self, task: asyncio.Task) -> None:
+        """A call we stopped waiting for ends later: its error is ours, already told."""
+        self._pending.discard(task)
+        if not task.cancelled():
+            task.exception()
 
     async def drain(self, timeout: float = 4.0) -> None:
         """Wait for parameter calls still in flight (MAVSDK ends each within 3 s)."""
