@@ -292,3 +292,38 @@ def test_watch_sees_status_before_the_first_tick():
 
     with SimSwarm(specs):
         asyncio.run(go())
+
+
+def test_watchdog_holds_after_a_stall_of_the_whole_process():
+    """SIGSTOP freezes the watchdog thread with the loop: if the loop beats first when
+    both wake, the silence it ends is still a stall and the vehicles are held."""
+    import threading
+
+    from gcs.flight.watchdog import Watchdog
+
+    class Vehicle:
+        name = "c1"
+        held = threading.Event()
+
+        def flight_mode_name(self):
+            return "OFFBOARD"
+
+        def hold_now(self):
+            self.held.set()
+
+    t = [0.0]
+    stalls = []
+    v = Vehicle()
+    w = Watchdog(0.2, lambda: [v], stalls.append, lambda *_: None, clock=lambda: t[0])
+    w.start()
+    try:
+        for _ in range(5):  # beating: nothing happens
+            t[0] += 0.05
+            w.beat()
+            time.sleep(0.06)
+        assert not stalls and not v.held.is_set()
+        t[0] += 0.75  # the whole process stood still 0.75 s; the loop beats first
+        w.beat()
+        assert v.held.wait(2.0) and len(stalls) == 1 and stalls[0] >= 0.75
+    finally:
+        w.stop()

@@ -7,7 +7,8 @@ flying, a heartbeat task otherwise); when no beat came for `timeout`, this threa
 the event loop, sends every vehicle still in Offboard a zero setpoint and PX4's Hold, and
 repeats the hold for any that stays in Offboard. It reports through `on_stall(stale)` and
 `on_error(name, error)`, which run on the watchdog thread (the flight hands them to its
-event loop thread-safely). A beat after a stall re-arms it.
+event loop thread-safely). A beat after a stall re-arms it; a beat that ends a silence
+longer than `timeout` before the thread noticed is a stall too.
 """
 
 from __future__ import annotations
@@ -36,12 +37,19 @@ class Watchdog:
         self._last = clock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._missed = 0.0  # a silence ended by a beat before this thread saw it
         self.stalls = 0  # how often it held
         self.tripped = False  # holding now (until the next beat)
 
     def beat(self) -> None:
-        """The ground station is alive (any thread)."""
-        self._last = self._clock()
+        """The ground station is alive (any thread). A beat that ends a silence longer
+        than `timeout` still counts as a stall: when the whole process stopped (a machine
+        frozen, SIGSTOP), this thread stopped too and may wake after the loop's beat."""
+        now = self._clock()
+        gap = now - self._last
+        self._last = now
+        if gap > self.timeout and self._thread is not None:
+            self._missed = max(self._missed, gap)
 
     def start(self) -> Watchdog:
         if self._thread is None:
@@ -60,7 +68,8 @@ class Watchdog:
     def _run(self) -> None:
         tries: dict[str, float] = {}
         while not self._stop.wait(self.timeout / 4):
-            stale = self._clock() - self._last
+            stale = max(self._clock() - self._last, self._missed)
+            self._missed = 0.0
             if stale <= self.timeout:
                 self.tripped = False
                 tries.clear()
