@@ -344,6 +344,9 @@ def test_waiting_flight_obeys_only_the_printed_address(tmp_path):
 
         asyncio.run(asyncio.wait_for(attack(), 30))
         time.sleep(1.5)  # three more lines of ground truth
+        deadline = time.monotonic() + 10.0  # and at least 5 s of it in all (2 lines a second)
+        while len(_states(states)) <= 10 and time.monotonic() < deadline:
+            time.sleep(0.25)
         truth = _states(states)
         assert len(truth) > 10 and all(len(s["vehicles"]) == 3 for s in truth)
         assert not any(v["armed"] or v["position_enu"][2] > 0.2 for s in truth
