@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 
+from mission.frames import quat_ned_frd_to_enu_flu
 from mission.pipeline import capture_points as _capture_points
 
 # RGB colours of the capture UAVs by phase (mission.capture.PHASE_NAMES order) and of the
@@ -144,11 +145,15 @@ def matrix_to_quat(r) -> np.ndarray:
 
 
 def attitude_enu(q_ned) -> np.ndarray:
-    """(w, x, y, z) of the FLU body in the ENU world from PX4's FRD body in NED."""
-    q = np.asarray(q_ned, float)
-    if not np.isfinite(q).all() or np.linalg.norm(q) < 1e-9:
-        return np.array([1.0, 0, 0, 0])
-    return matrix_to_quat(_T @ quat_to_matrix(q) @ _B)
+    """(w, x, y, z), w >= 0, of the FLU body in the ENU world from PX4's FRD body in NED;
+    one quaternion or an (M, 4) array of them (identity where one is not finite or zero)."""
+    q = np.array(q_ned, float)
+    bad = ~np.isfinite(q).all(axis=-1) | (np.linalg.norm(np.nan_to_num(q), axis=-1) < 1e-9)
+    q[bad] = (1.0, 0.0, 0.0, 0.0)
+    out = quat_ned_frd_to_enu_flu(q)
+    out = np.where(out[..., :1] < 0, -out, out)
+    out[bad] = (1.0, 0.0, 0.0, 0.0)
+    return out
 
 
 def trail_segments(points: np.ndarray, colour, background=(255, 255, 255)):

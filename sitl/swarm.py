@@ -13,6 +13,7 @@ cost tens of microseconds in Python, so ~20 vehicles fit on one core.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -22,7 +23,7 @@ from mission.frames import GeoRef
 from sitl.sim_vehicle import SimVehicle
 from sitl.spec import VehicleSpec
 
-__all__ = ["SimSwarm"]
+__all__ = ["SimSwarm", "SwarmProcess"]
 
 T = TypeVar("T")
 START_TIMEOUT = 10.0  # s
@@ -138,3 +139,84 @@ class SimSwarm:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+class SwarmProcess:
+    """A SimSwarm in a process of its own, for a swarm too large to share an interpreter
+    (and its GIL) with the ground station: 33 vehicles take most of a core, and MAVSDK's
+    callbacks starve beside them. Same start()/stop()/`with` as SimSwarm, without the
+    in-process API (no truth, no faults at run time). The child ignores SIGINT (Ctrl-C
+    reaches the whole process group, and the ground station lands the swarm on it: the
+    vehicles must keep flying meanwhile) and ends when stopped or when its parent dies.
+    """
+
+    def __init__(self, specs: Iterable[VehicleSpec], georef: GeoRef | None = None) -> None:
+        self.specs = list(specs)
+        SimSwarm(self.specs, georef)  # validates here, with SimSwarm's messages
+        self.georef = georef
+        self._proc = None
+        self._conn = None
+
+    @property
+    def running(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
+
+    def start(self) -> SwarmProcess:
+        import multiprocessing
+
+        if self.running:
+            return self
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_serve, args=(self.specs, self.georef, child),
+                                 name="sitl-swarm", daemon=True)
+        self._proc.start()
+        child.close()
+        if not self._conn.poll(START_TIMEOUT + 20.0):  # + the child's imports
+            self.stop()
+            raise RuntimeError(f"the simulated swarm's process did not start within "
+                               f"{START_TIMEOUT + 20.0:.0f} s")
+        try:
+            kind, text = self._conn.recv()
+        except EOFError:
+            kind, text = "RuntimeError", "the simulated swarm's process ended at start"
+        if kind != "ok":
+            self.stop()
+            raise (OSError if kind == "OSError" else RuntimeError)(text)
+        return self
+
+    def stop(self) -> None:
+        if self._proc is None:
+            return
+        with contextlib.suppress(OSError):
+            self._conn.send("stop")
+        self._proc.join(START_TIMEOUT)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join()
+        self._conn.close()
+        self._proc = self._conn = None
+
+    def __enter__(self) -> SwarmProcess:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def _serve(specs, georef, conn) -> None:
+    """SwarmProcess's child: run the swarm until told to stop or the parent is gone."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        swarm = SimSwarm(specs, georef).start()
+    except BaseException as e:
+        conn.send(("OSError" if isinstance(e, OSError) else "RuntimeError", str(e)))
+        return
+    conn.send(("ok", ""))
+    try:
+        with contextlib.suppress(EOFError, OSError):
+            conn.recv()  # "stop", or EOF when the parent died
+    finally:
+        swarm.stop()

@@ -8,6 +8,7 @@ on their own. The fault matrix (every other way a flight can end) is test_fault_
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import signal
 import subprocess
@@ -85,7 +86,7 @@ def test_capture_link_loss_watchdog_and_land_all():
 def test_kill_all_needs_confirmation_and_reaches_every_vehicle():
     cfg, specs = sim_layout(2, ports=free_udp_ports(3))
 
-    async def go():
+    async def go(swarm):
         instances, links, flight, _ = await airborne(cfg)
         try:
             try:
@@ -327,3 +328,86 @@ def test_watchdog_holds_after_a_stall_of_the_whole_process():
         assert v.held.wait(2.0) and len(stalls) == 1 and stalls[0] >= 0.75
     finally:
         w.stop()
+
+
+def test_px4_taking_a_vehicle_out_of_offboard_is_an_event_with_its_reason():
+    """PX4's own geofence lands a vehicle (a failsafe of its own, whatever the ground
+    station sends): the flight names it and what PX4 said, not only a mode in the ticks."""
+    cfg, specs = sim_layout(2, ports=free_udp_ports(3))
+
+    async def go(swarm):
+        instances, links, flight, _ = await airborne(cfg)
+        try:
+            await flight.fly(1.0)
+            v = swarm.vehicle(links["c1"].cfg.system_id)
+            swarm.call(v.autopilot.params.set, "GF_MAX_HOR_DIST", 0.5)  # breached at once
+            await flight.fly(3.0)  # PX4 reports its mode in its 1 Hz heartbeat
+            texts = [e.text for e in flight.events if e.kind == "vehicle"]
+            assert any(t.startswith("c1: PX4 left Offboard for LAND")
+                       and "geofence breached" in t for t in texts), texts
+            assert not any(t.startswith(("c2", "target")) for t in texts), texts
+            await flight.land_all()
+            await flight.safe_ending()
+        finally:
+            flight.close()
+            await close_all(instances, links)
+
+    with SimSwarm(specs) as swarm:
+        asyncio.run(go(swarm))
+
+
+def test_a_large_swarm_is_spread_over_mavsdk_instances_keeping_shared_ports_together():
+    from gcs.flight.link import PER_INSTANCE, instance_groups
+
+    cfg, _ = sim_layout(32)  # PX4 SITL's layout: instances 10.. share one port
+    groups = instance_groups(cfg)
+    assert sorted(v.name for g in groups for v in g) == sorted(v.name for v in cfg.linked)
+    shared = {v.url for v in cfg.vehicles[9:]}  # base + 9, from instance 9 on
+    assert len(shared) == 1 and any({v.url for v in g} == shared and len(g) == 24
+                                    for g in groups)
+    assert all(len(g) <= PER_INSTANCE for g in groups if shared.isdisjoint(v.url for v in g))
+    own, _ = sim_layout(32, ports=list(range(20000, 20033)))
+    assert max(len(g) for g in instance_groups(own)) == PER_INSTANCE
+    assert len(instance_groups(sim_layout(4)[0])) == 1
+
+
+def test_a_swarm_in_its_own_process_flies_and_ends_with_its_parent():
+    """SwarmProcess: the vehicles answer MAVSDK from another process, ignore the Ctrl-C
+    their process group gets (the ground station lands them meanwhile), and a port
+    already taken is an OSError at start, as with SimSwarm."""
+    from sitl.swarm import SwarmProcess
+
+    ports = free_udp_ports(3)
+    cfg, specs = sim_layout(2, ports=ports)
+
+    async def go():
+        instances, links = await connect(cfg)
+        try:
+            flight = Flight(cfg, links, log=None)
+            assert await flight.preflight() == []
+            flight.close()
+        finally:
+            await close_all(instances, links)
+
+    with SwarmProcess(specs) as swarm:
+        os.kill(swarm._proc.pid, signal.SIGINT)
+        asyncio.run(go())
+        assert swarm.running
+        pid = swarm._proc.pid
+    assert not swarm.running
+    with contextlib.suppress(ProcessLookupError):  # gone, or a zombie reaped already
+        os.kill(pid, 0)
+        raise AssertionError("the swarm's process outlived stop()")
+    taken = sim_layout(1, ports=free_udp_ports(2))[1]
+    import dataclasses
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        busy = [dataclasses.replace(taken[0], local_port=s.getsockname()[1])]
+        try:
+            SwarmProcess(busy).start()
+        except OSError as e:
+            assert str(s.getsockname()[1]) in str(e) or "in use" in str(e), e
+        else:
+            raise AssertionError("a taken port did not raise OSError")

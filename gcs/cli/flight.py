@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from gcs.flight.outcome import EXIT_BAD_INPUT, EXIT_NOT_STARTED, exit_code
-from sitl.ports import PX4_BASE_PORT
+from sitl.ports import PX4_BASE_PORT, SHARED_FROM
 
 # The flight's modules (MAVSDK, numba's kernels) are imported when a command runs, not
 # when the command line is parsed: `swarmcap --help` stays quick.
@@ -26,6 +26,7 @@ from sitl.ports import PX4_BASE_PORT
 __all__ = ["add_fly_arguments", "add_sim_arguments", "main_fly", "main_sim"]
 
 MAX_PURSUERS = 32
+SEPARATE_ABOVE = 9  # vehicles: a larger simulated swarm runs in a process of its own
 
 
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
@@ -145,7 +146,7 @@ def main_sim(args: argparse.Namespace) -> int:
     from gcs.cli.run import fly, sim_layout, sim_mocap
     from gcs.config import ConfigError
     from gcs.flight.link import LinkError
-    from sitl.swarm import SimSwarm
+    from sitl.swarm import SimSwarm, SwarmProcess
 
     bad = _bad(args)
     if not 1 <= args.pursuers <= MAX_PURSUERS:
@@ -165,8 +166,12 @@ def main_sim(args: argparse.Namespace) -> int:
         print(f"swarmcap sim: --base-port {args.base_port}: must be in 1024..65235",
               file=sys.stderr)
         return EXIT_BAD_INPUT
+    from sitl.ports import own_port
+
+    n = args.pursuers + 1
     cfg, specs = sim_layout(args.pursuers, base_port=args.base_port, mocap=args.mocap,
-                            failsafe="px4", **spec_kw)
+                            failsafe="px4", ports=[own_port(i, args.base_port) for i in range(n)]
+                            if n > SHARED_FROM else None, **spec_kw)
     if args.method != "swarmcap" or args.target or args.vehicle:
         try:
             cfg = _with_method(cfg, args.method, args.target, spec_kw.get("model"))
@@ -175,7 +180,10 @@ def main_sim(args: argparse.Namespace) -> int:
             return EXIT_BAD_INPUT
     log = None if args.json else print
     try:
-        with SimSwarm(specs) as swarm:
+        # a large swarm runs in its own process (its GIL apart from MAVSDK's callbacks),
+        # unless the simulated mocap must read its truth here
+        separate = len(specs) > SEPARATE_ABOVE and not args.mocap
+        with (SwarmProcess if separate else SimSwarm)(specs) as swarm:
             source = sim_mocap(cfg, swarm) if args.mocap else None
             opts = _options(args, "sim", set_params=not args.keep_params, mocap_source=source)
             summary = asyncio.run(fly(cfg, opts, log=log))

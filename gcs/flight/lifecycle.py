@@ -98,6 +98,7 @@ class Flight:
         self._left: set[str] = set()  # out of our reach at the end
         self._tasks: set[asyncio.Task] = set()
         self._in_control = False
+        self._px4_mode: dict[str, str] = {}
         self.summary_extra: dict[str, Any] = {}  # what others add (the mocap's figures)
 
     # -- events, observers, state ---------------------------------------------------------------
@@ -311,6 +312,7 @@ class Flight:
         publish the vehicles' state every STATUS_EVERY s."""
         last = -math.inf
         while True:
+            self._px4_modes()
             if not self._in_control:
                 self.watchdog.beat()
                 now = time.monotonic()
@@ -320,6 +322,18 @@ class Flight:
                     for o in self.observers:
                         o.on_status(str(self.mode), samples)
             await asyncio.sleep(HEARTBEAT)
+
+    def _px4_modes(self) -> None:
+        """An event when PX4 itself takes a vehicle out of Offboard in the air (a failsafe:
+        setpoint loss, geofence, battery), with what PX4 said about it."""
+        for v in self.captures + [self.target]:
+            mode, was = v.flight_mode_name(), self._px4_mode.get(v.name)
+            self._px4_mode[v.name] = mode
+            if (was == "OFFBOARD" and mode != was and v.armed
+                    and self.mode in (Mode.FLYING, Mode.OFFBOARD)):
+                why = "; ".join(v.reasons(time.monotonic() - 2.0)[-2:])
+                self.event("vehicle", f"{v.name}: PX4 left Offboard for {mode}"
+                           + (f" ({why})" if why else ""))
 
     # -- pre-flight -----------------------------------------------------------------------------
 

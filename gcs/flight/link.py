@@ -333,11 +333,39 @@ def quiet_mavsdk() -> None:
 # -- connecting ------------------------------------------------------------------------------
 
 
+PER_INSTANCE = 8  # vehicles per MAVSDK instance (those sharing a URL stay together)
+
+
 async def connect(cfg: GcsConfig, timeout: float = 15.0):
     """A MAVSDK ground station with every linked vehicle of `cfg` (a target seen only by
-    the mocap has none) discovered by system id: ([mavsdk], {name: VehicleLink});
-    LinkError lists the vehicles not found."""
-    return await _connect(cfg, [list(cfg.linked)], timeout)
+    the mocap has none) discovered by system id: ([mavsdk, ...], {name: VehicleLink});
+    LinkError lists the vehicles not found.
+
+    At most PER_INSTANCE vehicles share a MAVSDK instance. Measured with 32 + 1 in one
+    instance: its single receive and callback path fell behind (telemetry 200 ms old,
+    "Dropping subscription callbacks"), and once a second it stopped sending setpoints to
+    every vehicle for ~0.9 s (the vehicles heard only its PINGs), so PX4's offboard-loss
+    failsafe landed 20 of them. One instance per vehicle instead runs out of MAVLink
+    channels (MAVSDK: "Could not get a MAVLink channel") and crashed at exit."""
+    return await _connect(cfg, instance_groups(cfg), timeout)
+
+
+def instance_groups(cfg: GcsConfig) -> list[list[VehicleConfig]]:
+    """The linked vehicles in groups of at most PER_INSTANCE, one MAVSDK instance each;
+    vehicles sharing a URL (PX4 SITL's instances from 10 on) stay in one group."""
+    groups: list[list[VehicleConfig]] = [[]]
+    for vehicles in _by_url(cfg).values():
+        if groups[-1] and len(groups[-1]) + len(vehicles) > PER_INSTANCE:
+            groups.append([])
+        groups[-1].extend(vehicles)
+    return groups
+
+
+def _by_url(cfg: GcsConfig) -> dict[str, list[VehicleConfig]]:
+    groups: dict[str, list[VehicleConfig]] = {}
+    for v in cfg.linked:
+        groups.setdefault(v.url, []).append(v)
+    return groups
 
 
 async def connect_isolated(cfg: GcsConfig, timeout: float = 15.0):
@@ -349,10 +377,7 @@ async def connect_isolated(cfg: GcsConfig, timeout: float = 15.0):
     vehicle's pose (measured: each simulated vehicle received 4 poses per frame, flew on
     the last one, and drifted metres away). One instance per link keeps each pose on its
     vehicle's link (the configuration refuses mocap vehicles sharing a URL)."""
-    groups: dict[str, list[VehicleConfig]] = {}
-    for v in cfg.linked:
-        groups.setdefault(v.url, []).append(v)
-    return await _connect(cfg, list(groups.values()), timeout)
+    return await _connect(cfg, list(_by_url(cfg).values()), timeout)
 
 
 async def _connect(cfg: GcsConfig, groups: list, timeout: float):

@@ -24,6 +24,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+import msgspec
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
@@ -64,11 +65,25 @@ def default_path(directory: str | Path = "recordings", kind: str = "flight") -> 
 
 
 def _v(a) -> list:
-    """A vector as a rounded list, non-finite entries as null."""
-    a = np.round(np.asarray(a, float), ROUND)
-    if np.isfinite(a).all():
-        return a.tolist()
-    return [float(x) if math.isfinite(x) else None for x in a.tolist()]
+    """A vector as a rounded list, non-finite entries as null (plain Python: numpy's
+    per-call overhead on 3-vectors was most of a 33-vehicle tick's cost)."""
+    vals = a.tolist() if isinstance(a, np.ndarray) else a
+    return [round(float(x), ROUND) if x is not None and math.isfinite(x) else None
+            for x in vals]
+
+
+def _finite(vals: list) -> bool:
+    return all(x is not None and math.isfinite(x) for x in vals)
+
+
+def _numpy(o):
+    """msgspec's hook for what it does not encode itself: numpy scalars and arrays."""
+    if isinstance(o, np.generic | np.ndarray):
+        return o.tolist()
+    raise NotImplementedError(f"cannot encode {type(o).__name__} as JSON")
+
+
+_encode = msgspec.json.Encoder(enc_hook=_numpy).encode  # NaN and inf as null
 
 
 def _xyz(a) -> dict:
@@ -220,7 +235,7 @@ class Recorder(Observer):
 
     def _put(self, topic: str, ns: int, msg: dict) -> None:
         self._w.add_message(self._ids[topic], log_time=ns, publish_time=ns,
-                            data=json.dumps(msg, separators=(",", ":")).encode())
+                            data=_encode(msg))
         self.messages += 1
 
     def _write_event(self, mono: float, e: Event) -> None:
@@ -262,13 +277,16 @@ class Recorder(Observer):
                              "compute_ms": _f(r.compute * 1e3, 3),
                              "telemetry_age_ms": _f(r.telemetry_age * 1e3, 2),
                              "overruns": int(r.overruns)})
-        transforms, world_att = [], []
+        transforms = []
         n = r.n
+        world_att = scene.attitude_enu([s.attitude for s in r.vehicles]).tolist()
+        positions, velocities = r.positions.tolist(), r.velocities.tolist()
+        commands = r.commands.tolist()
         for i, s in enumerate(r.vehicles):
             is_target = i == n
-            p = r.target_position if is_target else r.positions[i]
-            v = r.target_velocity if is_target else r.velocities[i]
-            cmd = r.target_command if is_target else r.commands[i]
+            p = _v(r.target_position if is_target else positions[i])
+            v = _v(r.target_velocity if is_target else velocities[i])
+            cmd = _v(r.target_command if is_target else commands[i])
             if is_target:
                 extra = {"role": "target", "phase": None, "phase_code": -1, "assigned": -1,
                          "active": True, "game_converged": True, "game_iterations": 0}
@@ -279,9 +297,8 @@ class Recorder(Observer):
                          "predicted": _xyz(out.predicted[i]),
                          "game_converged": bool(out.converged[i]),
                          "game_iterations": int(out.iterations[i])}
-            qw = scene.attitude_enu(s.attitude)
-            world_att.append(qw)
-            sent = bool(np.isfinite(cmd).all())
+            qw = world_att[i]
+            sent = _finite(cmd)
             self._put(state_topic(s.name), ns, {
                 "k": k, "t": t, "position": _xyz(p), "velocity": _xyz(v),
                 "attitude_ned": dict(zip("wxyz", _v(s.attitude), strict=True)),
@@ -291,8 +308,8 @@ class Recorder(Observer):
                         "flight_mode": s.mode, "battery": _f(s.battery, 3),
                         "connected": bool(s.connected), "link_age": _f(s.age, 3),
                         "local_position_ok": bool(s.local_ok), "in_air": bool(s.in_air)}})
-            if np.isfinite(p).all():
-                ps = fx.pose(np.round(p, ROUND), qw)
+            if _finite(p):
+                ps = fx.pose(p, qw)
                 self._put(pose_topic(s.name), ns, {"timestamp": fx.stamp(ns),
                                                    "frame_id": "world", "pose": ps})
                 transforms.append({"timestamp": fx.stamp(ns), "parent_frame_id": "world",
