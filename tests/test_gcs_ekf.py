@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 
+import numpy as np
 import pytest
 from conftest_sitl import free_udp_ports
 
@@ -63,3 +64,13 @@ def test_mismatches_reported_then_fixed_on_simulated_vehicles():
         p = swarm.vehicle(specs[0].sysid).params
         assert (p["EKF2_GPS_CTRL"], p["EKF2_EV_CTRL"], p["EKF2_HGT_REF"]) == (0, 11, 3)
         assert p["EKF2_EV_DELAY"] == pytest.approx(20.0)
+
+
+def test_a_float_parameter_is_judged_as_px4_stores_it_float32():
+    """--set-params wrote 81.2 m, PX4 (float32) read it back as 81.19999695: pre-flight
+    refused its own write and a 16 + 1 sim never took off."""
+    for check in ("min", "max", "equal"):
+        rule = ParamRule("GF_MAX_HOR_DIST", "float", check, 81.2)
+        assert rule.ok(float(np.float32(81.2))), check
+    assert not ParamRule("GF_MAX_HOR_DIST", "float", "min", 81.2).ok(81.1)
+    assert not ParamRule("GF_MAX_HOR_DIST", "float", "max", 81.2).ok(81.3)

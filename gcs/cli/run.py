@@ -27,6 +27,10 @@ from sitl.ports import PX4_BASE_PORT
 
 __all__ = ["FlyOptions", "SIM_MOCAP", "ViewOptions", "fly", "sim_layout", "sim_mocap"]
 
+# s a thread may hold the GIL while another waits (Python's default 5 ms). Every MAVSDK call
+# of the control loop releases it, and MAVSDK's callback threads take it: with 33 vehicles
+# each of the loop's sends could wait 5 ms for it back.
+SWITCH_INTERVAL = 0.0005
 SIM_MOCAP = MocapConfig(system="sim", noise=0.001, latency=0.005)
 
 
@@ -67,6 +71,8 @@ async def fly(cfg: GcsConfig, opts: FlyOptions = FlyOptions(), log=print) -> dic
                            f"configuration ({', '.join(v.name for v in cfg.captures)})")
     def say(text: str) -> None:
         print(text, file=sys.stdout if log else sys.stderr, flush=True)
+
+    sys.setswitchinterval(SWITCH_INTERVAL)
 
     # one MAVSDK per link with mocap, so each vision pose reaches its own vehicle only
     instances, links = await (connect_isolated if cfg.mocap else connect)(cfg)

@@ -64,13 +64,15 @@ class ParamRule:
             return (int(value) & int(self.want)) == int(self.want)
         if self.check == "near":
             return abs(value - self.want) <= self.tolerance
+        # PX4 keeps a float parameter as float32: 81.2 reads back as 81.19999695
+        want = float(np.float32(self.want)) if self.kind == "float" else self.want
         if self.check == "max":
-            return value <= self.want + 1e-6
+            return value <= want + 1e-6
         if self.check == "min":
-            return value >= self.want - 1e-6
+            return value >= want - 1e-6
         if self.check == "oneof":
             return value in self.allowed
-        return value == self.want
+        return value == want
 
     def fixed(self, value: float) -> float:
         """The value to write for a mismatching `value`."""
