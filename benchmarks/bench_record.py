@@ -1,6 +1,7 @@
 """What recording costs: the control tick's time with and without it, and the file size.
 
     .venv/bin/python benchmarks/bench_record.py [--n 4] [--duration 60]
+    .venv/bin/python benchmarks/bench_record.py --rewrite FILE.mcap
 
 Two flights of N capture + 1 target simulated vehicles (in a child process, as in
 bench_gcs.py), one recorded and one not, in one run. Prints the tick's compute time
@@ -8,6 +9,10 @@ bench_gcs.py), one recorded and one not, in one run. Prints the tick's compute t
 tick's record), and the bytes per tick, extrapolated to a 10-minute flight at the
 mission's rate (goals: under 5 % of a tick; under 50 MB for 10 minutes of 5 vehicles). A
 flight that fails, or leaves a vehicle off the ground, is reported and the exit code is 1.
+
+--rewrite: the recorder thread's own cost per tick, every tick of a `swarmcap sim --record`
+flight written again as fast as it goes. It runs beside the control loop but holds the GIL
+the loop and MAVSDK's callbacks need (32 + 1: 16.8 ms a tick before its rewrite, 5.2 after).
 """
 
 from __future__ import annotations
@@ -28,7 +33,10 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=4)
     ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--rewrite", metavar="FILE.mcap", default=None)
     a = ap.parse_args()
+    if a.rewrite:
+        return rewrite(a.rewrite)
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         for label, record in (("not recorded", None), ("recorded", Path(tmp) / "b.mcap")):
@@ -55,6 +63,32 @@ def main() -> int:
     print(f"  file: {r['recording_bytes'] / 1e6:.2f} MB for {r['ticks']} ticks = "
           f"{per_tick / 1e3:.2f} kB per tick -> {ten / 1e6:.1f} MB for 10 minutes")
     return 1 if bad else 0
+
+
+def rewrite(path: str) -> int:
+    import time
+
+    from gcs.cli.run import sim_layout
+    from gcs.log.reader import read_recording
+    from gcs.log.replay import Replay
+    from gcs.log.writer import Recorder
+
+    rec = read_recording(path)
+    rp = Replay(rec)
+    ticks = [rp._record(i) for i in range(len(rec.t))]
+    n = len(rec.captures)
+    cfg, _ = sim_layout(n, ports=list(range(1, n + 2)))  # the sim's names: c1.., target
+    with tempfile.TemporaryDirectory() as d:
+        w = Recorder(Path(d) / "again.mcap", cfg, log=None)
+        t0 = time.perf_counter()
+        for r in ticks:  # the recorder's thread writes them as fast as it can
+            w.on_tick(r)
+        w.close()
+        wall = time.perf_counter() - t0
+    per = 1e3 * wall / len(ticks)
+    print(f"{n} + 1 vehicles, {len(ticks)} ticks: {per:.2f} ms of writing per tick "
+          f"({100 * per / (1e3 * rec.dt):.0f} % of a {1e3 * rec.dt:.0f} ms tick)")
+    return 0
 
 
 if __name__ == "__main__":

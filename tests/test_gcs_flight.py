@@ -86,7 +86,7 @@ def test_capture_link_loss_watchdog_and_land_all():
 def test_kill_all_needs_confirmation_and_reaches_every_vehicle():
     cfg, specs = sim_layout(2, ports=free_udp_ports(3))
 
-    async def go(swarm):
+    async def go():
         instances, links, flight, _ = await airborne(cfg)
         try:
             try:
