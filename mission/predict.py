@@ -67,6 +67,13 @@ def predict_states(pstate, pos, vel, active, qp, horizon, pos_out, vel_out, int_
     (N, N_PRED) and the commands it holds; an inactive vehicle predicts constant
     velocity (its integrator: holding that velocity). A copy starts (again) in steady
     flight at its first measurement. qp: predictor_params(...)."""
+    predict_each(pstate, pos, vel, active, qp, np.full(pos.shape[0], horizon), pos_out,
+                 vel_out, int_out)
+
+
+@njit(cache=True)
+def predict_each(pstate, pos, vel, active, qp, horizons, pos_out, vel_out, int_out):
+    """predict_states with a horizon (N,) per vehicle: each one's own telemetry age."""
     n = pos.shape[0]
     sp = np.empty((1, 3))
     sv = np.empty((1, 3))
@@ -74,6 +81,7 @@ def predict_states(pstate, pos, vel, active, qp, horizon, pos_out, vel_out, int_
     c = np.empty((1, 3))
     w = np.zeros((1, 3))
     for i in range(n):
+        horizon = horizons[i]
         if not active[i]:
             pstate[i, PR_READY] = 0.0
         elif pstate[i, PR_READY] == 0.0:

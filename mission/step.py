@@ -52,7 +52,7 @@ from mission.predict import (
     N_PRED,
     advance_predictor,
     bias_filter,
-    predict_states,
+    predict_each,
     predictor_params,
     velocity_bias,
 )
@@ -72,6 +72,7 @@ N_FSTATE = 20
 # m/s^2: how far the predicted PX4 integrator may stray from holding the measured
 # velocity (a 5 m/s step takes it about 2 m/s^2 away, briefly).
 I_SPAN = 2.5
+MAX_LATE = 0.5  # s: the most a measurement's age can add to the prediction horizon
 # Per-tick counters returned in `info`.
 I_FILTERED, I_FENCED, I_ASSIGNED, I_GAME_FAIL = range(4)
 N_INFO = 4
@@ -98,7 +99,7 @@ def new_outputs(n):
 @njit(cache=True)
 def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, assigned,
                 fstate, ap_grid, ae_grid, pstate, cmd, centre, pred, a_p, conv, iters, sub,
-                info):
+                info, late):
     """Advance the mission one tick; writes cmd (N, 3) and the step's outputs in place.
 
     vp: the vehicle model the mission predicts with (VehicleParams.packed()). pos, vel
@@ -107,8 +108,9 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
     and ae_grid (N, steps + 1, 3) (iterative solver warm start), pstate (N, N_PRED) (the
     predictor). Outputs: centre (3,) the ring centre, pred (N, 3) the game's predicted
     target point (world) per pursuer, a_p (N, 3), conv (N,) bool, iters (N,) int64,
-    sub (4, N, 3) the pipeline sub-commands, info (N_INFO,) int64 counters. Returns True
-    once captured.
+    sub (4, N, 3) the pipeline sub-commands, info (N_INFO,) int64 counters. late (N + 1,)
+    s: how much older than kp.telemetry_age each vehicle's measurement (then the target's)
+    is, added to its prediction horizon. Returns True once captured.
     """
     n = pos.shape[0]
     cmd[:] = 0.0
@@ -162,19 +164,20 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
     qp = predictor_params(vp, kp.telemetry_age)
     velocity_bias(pstate, pos, vel, active, kp.bias_tau, kp.dt, bias)
     run_predictor = kp.predict or kp.predicted
-    horizon = 0.0
+    horizons = np.zeros(n + 1)  # each vehicle's, then the target's
     if run_predictor:
-        horizon = kp.telemetry_age + vp[P_DELAY_H] + kp.predict_ahead
-        predict_states(pstate, pos, vel, active, qp, horizon, fpos, fvel, pint)
+        for i in range(n + 1):
+            horizons[i] = kp.telemetry_age + late[i] + vp[P_DELAY_H] + kp.predict_ahead
+        predict_each(pstate, pos, vel, active, qp, horizons[:n], fpos, fvel, pint)
     else:
         fpos[:] = pos
         fvel[:] = vel
     for i in range(n):
         for a in range(3):
             fvel[i, a] -= bias[i, a]
-            fpos[i, a] -= bias[i, a] * horizon
+            fpos[i, a] -= bias[i, a] * horizons[i]
     for a in range(3):
-        ftpos[a] = tpos[a] + tvel[a] * horizon
+        ftpos[a] = tpos[a] + tvel[a] * horizons[n]
     if kp.predict:
         ppos, pvel, ptpos = fpos, fvel, ftpos
     else:
@@ -420,7 +423,10 @@ class Mission:
         self._vp = params.vehicle.packed()
 
     def step(self, t: float, pos, vel, tpos, tvel, active=None,
-             target_known: bool = True) -> StepOutput:
+             target_known: bool = True, ages=None) -> StepOutput:
+        """One tick. ages (N + 1,): each measurement's age, s (the vehicles', then the
+        target's), when known: the predictor looks that much further ahead than the
+        configured telemetry_age, up to MAX_LATE more (None: as configured)."""
         n = self.n
         pos = np.ascontiguousarray(pos, float)
         vel = np.ascontiguousarray(vel, float)
@@ -429,11 +435,16 @@ class Mission:
         active = np.ones(n, np.bool_) if active is None else np.asarray(active, np.bool_)
         tpos = np.ascontiguousarray(tpos, float).reshape(3)
         tvel = np.ascontiguousarray(tvel, float).reshape(3)
+        late = np.zeros(n + 1)
+        if ages is not None:
+            late = np.clip(np.asarray(ages, float).reshape(n + 1) - self._kp.telemetry_age,
+                           0.0, MAX_LATE)
+            late[~np.isfinite(late)] = 0.0
         cmd, centre, pred, a_p, conv, iters, sub, info = new_outputs(n)
         captured = step_kernel(self._kp, self._vp, float(t), pos, vel, active, tpos, tvel,
                                bool(target_known), self.phase, self.assigned, self.fstate,
                                self.ap_grid, self.ae_grid, self.pstate, cmd, centre, pred,
-                               a_p, conv, iters, sub, info)
+                               a_p, conv, iters, sub, info, late)
         return StepOutput(
             commands=cmd, phase=self.phase.copy(), assigned=self.assigned.copy(),
             centre=centre, predicted=pred, converged=conv, iterations=iters, sub=sub,

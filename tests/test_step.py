@@ -197,3 +197,33 @@ def test_commands_the_ground_station_held_back_are_forgotten():
 
     assert run(forget=False) > 0.2  # wound up on commands that never acted
     assert run(forget=True) < 1e-9  # restarted from the measurement, in steady flight
+
+
+def test_older_telemetry_is_predicted_further_ahead():
+    """ages: a measurement older than telemetry_age moves the prediction that much
+    further (each vehicle its own); ages at or under telemetry_age change nothing."""
+    from mission.predict import predict_each
+
+    p, pos, vel, phase, tpos, tvel = bench_state(4, MissionParams(), seed=4)
+    outs = {}
+    for label, extra in (("none", None), ("nominal", 0.0), ("late", 0.3)):
+        m = Mission(p, 4)
+        m.phase[:] = phase
+        m.fstate[F_K] = 4
+        ages = None if extra is None else np.full(5, p.telemetry_age + extra)
+        outs[label] = [m.step(k * p.dt, pos, vel, tpos, tvel, ages=ages).commands
+                       for k in range(3)]
+    assert all(np.array_equal(a, b) for a, b in zip(outs["none"], outs["nominal"], strict=True))
+    assert not np.allclose(outs["none"][-1], outs["late"][-1])
+    with pytest.raises(ValueError):
+        Mission(p, 4).step(0.0, pos, vel, tpos, tvel, ages=np.zeros(3))
+
+    vp = p.vehicle.packed()
+    qp = predictor_params(vp, 0.02)
+    n = 2
+    mpos, mvel = np.zeros((n, 3)), np.tile([1.0, 0.0, 0.0], (n, 1))
+    out = [np.empty((n, 3)) for _ in range(3)]
+    predict_each(np.zeros((n, N_PRED)), mpos, mvel, np.ones(n, bool), qp,
+                 np.array([0.1, 0.4]), *out)
+    ahead = out[0][:, 0]
+    assert 0.05 < ahead[0] < 0.15 and 0.3 < ahead[1] < 0.5, ahead

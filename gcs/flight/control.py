@@ -43,6 +43,10 @@ class LinkTarget:
         ok = self.link.age(now) <= self.timeout and bool(np.isfinite(p).all())
         return p, self.link.velocity, ok
 
+    def age(self, now: float) -> float:
+        """Seconds since the estimate's measurement."""
+        return self.link.age(now)
+
 
 class Control:
     """Ticks the mission for a flight's links; `tick(...)` returns the TickRecord.
@@ -122,7 +126,12 @@ class Control:
         oldest = max(oldest, tsample.age if known else 0.0)
         self._note_links(samples, active, known, tsample, now, emit)
 
-        out = self.mission.step(t, pos, vel, tpos, tvel, active=active, target_known=known)
+        # each measurement's age: the predictor looks that much further ahead (a mocap
+        # target's estimate is for now)
+        tage = self.target_source.age(now) if hasattr(self.target_source, "age") else 0.0
+        ages = np.array([s.age for s in samples] + [tage if known else 0.0])
+        out = self.mission.step(t, pos, vel, tpos, tvel, active=active, target_known=known,
+                                ages=ages)
         commands = np.full((n, 3), np.nan)
         tcmd = np.full(3, np.nan)
         if send:

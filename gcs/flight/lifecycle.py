@@ -98,7 +98,7 @@ class Flight:
         self._left: set[str] = set()  # out of our reach at the end
         self._tasks: set[asyncio.Task] = set()
         self._in_control = False
-        self._px4_mode: dict[str, str] = {}
+        self._px4_mode: dict[str, str] | None = {}
         self.summary_extra: dict[str, Any] = {}  # what others add (the mocap's figures)
 
     # -- events, observers, state ---------------------------------------------------------------
@@ -312,7 +312,12 @@ class Flight:
         publish the vehicles' state every STATUS_EVERY s."""
         last = -math.inf
         while True:
-            self._px4_modes()
+            if self._px4_mode is not None:
+                try:
+                    self._px4_modes()
+                except Exception as e:  # noqa: BLE001 (a report must not stop the beat)
+                    self._px4_mode = None  # reported once, then off
+                    self.event("fault", f"PX4 mode report stopped: {e!r}")
             if not self._in_control:
                 self.watchdog.beat()
                 now = time.monotonic()
@@ -326,7 +331,7 @@ class Flight:
     def _px4_modes(self) -> None:
         """An event when PX4 itself takes a vehicle out of Offboard in the air (a failsafe:
         setpoint loss, geofence, battery), with what PX4 said about it."""
-        for v in self.captures + [self.target]:
+        for v in self.captures + ([self.target] if self.fly_target else []):
             mode, was = v.flight_mode_name(), self._px4_mode.get(v.name)
             self._px4_mode[v.name] = mode
             if (was == "OFFBOARD" and mode != was and v.armed
