@@ -220,7 +220,8 @@ class MissionParams(Settings):
                             doc="predict each capture UAV over its delay (telemetry age + "
                                 "vehicle.delay_h) with the vehicle model (mission.predict)")
     telemetry_age: float = setting(0.02, unit="s", ge=0, le=0.5,
-                                   doc="age of the telemetry the mission acts on")
+                                   doc="least age of the telemetry the mission acts on "
+                                       "(a flight adds what a measurement is older)")
     bias_tau: float = setting(0.5, unit="s", ge=0, le=30.0,
                               doc="estimate each vehicle's velocity-estimate bias (its "
                                   "velocity minus its position's rate) over this time and "
