@@ -1,6 +1,7 @@
 """Ground-station loop timing and CPU with simulated vehicles in a separate process.
 
     .venv/bin/python benchmarks/bench_gcs.py [--n 4 16] [--duration 30] [--quick]
+    .venv/bin/python benchmarks/bench_gcs.py --n 32 --duration 60 --flights 5
 
 For each N: N capture + 1 target simulated PX4 vehicles (sitl.SimSwarm) run in a child
 process; this process is the ground station alone (MAVSDK links, the 33 Hz loop, the
@@ -9,6 +10,8 @@ mission, landing). Prints the loop's period jitter, overruns, telemetry age at c
 time and this process's CPU (the goals: 4 + 1 p99 jitter < 3 ms, no overruns, age < 50 ms;
 16 + 1 jitter < 5 ms). `--quick`: 4 + 1 vehicles, 5 s of mission (a smoke run). A flight
 that fails, or leaves a vehicle off the ground, is reported and the exit code is 1.
+`--flights K`: K flights per N, a row each, with the closest pair (2 r_s = 0.3 m), for
+issue 15's 32 + 1 (on 2 cores: captured in 6 of 10, closest under 0.3 m in 6 of 10).
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import subprocess
+import math
 import sys
 import time
 from pathlib import Path
@@ -24,31 +27,19 @@ from pathlib import Path
 from gcs.cli.run import FlyOptions, fly, sim_layout
 
 
-def serve(n: int, ports: list[int]) -> None:
-    from sitl.swarm import SimSwarm
-
-    _, specs = sim_layout(n, ports=ports)
-    with SimSwarm(specs):
-        print("ready", flush=True)
-        sys.stdin.read()  # until the parent closes it
-
-
 @contextlib.contextmanager
 def swarm_process(n: int):
-    """N + 1 simulated vehicles in a child process on free loopback ports; yields the
-    ground station's configuration for them."""
+    """N + 1 simulated vehicles in a process of their own (sitl.swarm.SwarmProcess, as
+    `swarmcap sim` runs a large swarm) on free loopback ports; yields the ground
+    station's configuration for them."""
     sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
     from conftest_sitl import free_udp_ports
 
-    ports = free_udp_ports(n + 1)
-    child = subprocess.Popen([sys.executable, __file__, "--serve", str(n), *map(str, ports)],
-                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-    try:
-        assert child.stdout.readline().strip() == "ready"
-        yield sim_layout(n, ports=ports)[0]
-    finally:
-        child.stdin.close()
-        child.wait(timeout=30)
+    from sitl.swarm import SwarmProcess
+
+    cfg, specs = sim_layout(n, ports=free_udp_ports(n + 1))
+    with SwarmProcess(specs):
+        yield cfg
 
 
 def main() -> int:
@@ -56,24 +47,23 @@ def main() -> int:
     ap.add_argument("--n", type=int, nargs="+", default=[4, 16])
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--quick", action="store_true", help="4 + 1 vehicles, 5 s of mission")
-    ap.add_argument("--serve", type=int, nargs="+", help=argparse.SUPPRESS)
+    ap.add_argument("--flights", type=int, default=1, help="flights per N (default 1)")
     a = ap.parse_args()
-    if a.serve:
-        serve(a.serve[0], a.serve[1:])
-        return 0
     if a.quick:
         a.n, a.duration = [4], 5.0
     bad = 0
     print(f"{'vehicles':>9} {'p99 jitter ms':>13} {'max jitter ms':>13} {'overruns':>8} "
-          f"{'age p99 ms':>10} {'step p99 ms':>11} {'GCS CPU %':>9} {'captured':>8}")
-    for n in a.n:
+          f"{'age p99 ms':>10} {'step p99 ms':>11} {'GCS CPU %':>9} {'captured':>8} "
+          f"{'closest m':>9}")
+    for n in [n for n in a.n for _ in range(a.flights)]:
         with swarm_process(n) as cfg:
             cpu0, wall0 = time.process_time(), time.monotonic()
             s = asyncio.run(fly(cfg, FlyOptions(duration=a.duration), log=None))
             cpu = 100 * (time.process_time() - cpu0) / (time.monotonic() - wall0)
         print(f"{n:>6} + 1 {s['loop_p99_jitter_ms']:>13.2f} {s['loop_max_jitter_ms']:>13.2f} "
               f"{s['overruns']:>8} {s['telemetry_age_p99_ms']:>10.1f} {s['compute_p99_ms']:>11.2f} "
-              f"{cpu:>9.1f} {str(s['captured']):>8}", flush=True)
+              f"{cpu:>9.1f} {str(s['captured']):>8} {s['min_separation_m'] or math.nan:>9.2f}",
+              flush=True)
         bad += report_problems(s)
     return 1 if bad else 0
 

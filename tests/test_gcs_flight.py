@@ -287,6 +287,16 @@ def test_watch_sees_status_before_the_first_tick():
             assert watch.status and not watch.records
             mode, vehicles = watch.status[-1]
             assert mode == "preflight" and [v.name for v in vehicles] == ["c1", "target"]
+            # a report that fails is turned off and named; the heartbeat beats on
+            def broken():
+                raise RuntimeError("no mode")
+            flight._px4_modes = broken
+            await asyncio.sleep(0.3)
+            n = len(watch.status)
+            await asyncio.sleep(0.3)
+            assert len(watch.status) > n, "the heartbeat stopped"
+            assert any(e.kind == "fault" and "PX4 mode report stopped" in e.text
+                       for e in flight.events)
         finally:
             flight.close()
             await close_all(instances, links)
