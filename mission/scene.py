@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from mission.frames import quat_ned_frd_to_enu_flu
+from mission.frames import quat_ned_frd_to_enu_flu, quat_to_matrix  # noqa: F401 (scene's API)
 from mission.pipeline import capture_points as _capture_points
 
 # RGB colours of the capture UAVs by phase (mission.capture.PHASE_NAMES order) and of the
@@ -108,20 +108,6 @@ def quadrotor(arm: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
         faces.append(np.asarray(f) + off)
         off += len(v)
     return np.vstack(verts).astype(np.float32), np.vstack(faces).astype(np.uint32)
-
-
-# NED -> ENU world axes, and FLU body -> FRD body axes.
-_T = np.array([[0.0, 1, 0], [1, 0, 0], [0, 0, -1]])
-_B = np.diag([1.0, -1, -1])
-
-
-def quat_to_matrix(q) -> np.ndarray:
-    w, x, y, z = np.asarray(q, float) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def matrix_to_quat(r) -> np.ndarray:

@@ -29,6 +29,24 @@ T = TypeVar("T")
 START_TIMEOUT = 10.0  # s
 
 
+def check_specs(specs: Iterable[VehicleSpec]) -> list[VehicleSpec]:
+    """The specs as a list; ValueError if empty, not VehicleSpecs, or sharing a system id
+    or a local port."""
+    specs = list(specs)
+    if not specs:
+        raise ValueError("SimSwarm needs at least one VehicleSpec")
+    for s in specs:
+        if not isinstance(s, VehicleSpec):
+            raise ValueError(f"{s!r} is not a sitl.spec.VehicleSpec")
+    ids = [s.sysid for s in specs]
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"duplicate system ids: {sorted(ids)}")
+    ports = [s.local for s in specs if s.local != 0]
+    if len(set(ports)) != len(ports):
+        raise ValueError(f"duplicate local ports: {sorted(ports)}")
+    return specs
+
+
 class SimSwarm:
     """Simulated vehicles from `specs` around the geodetic reference `georef`.
 
@@ -38,18 +56,7 @@ class SimSwarm:
     """
 
     def __init__(self, specs: Iterable[VehicleSpec], georef: GeoRef | None = None) -> None:
-        self.specs = list(specs)
-        if not self.specs:
-            raise ValueError("SimSwarm needs at least one VehicleSpec")
-        for s in self.specs:
-            if not isinstance(s, VehicleSpec):
-                raise ValueError(f"{s!r} is not a sitl.spec.VehicleSpec")
-        ids = [s.sysid for s in self.specs]
-        if len(set(ids)) != len(ids):
-            raise ValueError(f"duplicate system ids: {sorted(ids)}")
-        ports = [s.local for s in self.specs if s.local != 0]
-        if len(set(ports)) != len(ports):
-            raise ValueError(f"duplicate local ports: {sorted(ports)}")
+        self.specs = check_specs(specs)
         self.georef = georef if georef is not None else GeoRef()
         self._t0 = 0.0
         self.vehicles = [SimVehicle(s, self.georef, self.elapsed) for s in self.specs]
@@ -151,8 +158,7 @@ class SwarmProcess:
     """
 
     def __init__(self, specs: Iterable[VehicleSpec], georef: GeoRef | None = None) -> None:
-        self.specs = list(specs)
-        SimSwarm(self.specs, georef)  # validates here, with SimSwarm's messages
+        self.specs = check_specs(specs)
         self.georef = georef
         self._proc = None
         self._conn = None

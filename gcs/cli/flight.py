@@ -26,7 +26,6 @@ from sitl.ports import PX4_BASE_PORT, SHARED_FROM
 __all__ = ["add_fly_arguments", "add_sim_arguments", "main_fly", "main_sim"]
 
 MAX_PURSUERS = 32
-SEPARATE_ABOVE = 9  # vehicles: a larger simulated swarm runs in a process of its own
 
 
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
@@ -143,7 +142,7 @@ def _finish(summary: dict, as_json: bool) -> int:
 
 
 def main_sim(args: argparse.Namespace) -> int:
-    from gcs.cli.run import fly, sim_layout, sim_mocap
+    from gcs.cli.run import LARGE_ABOVE, fly, sim_layout, sim_mocap
     from gcs.config import ConfigError
     from gcs.flight.link import LinkError
     from sitl.swarm import SimSwarm, SwarmProcess
@@ -182,7 +181,7 @@ def main_sim(args: argparse.Namespace) -> int:
     try:
         # a large swarm runs in its own process (its GIL apart from MAVSDK's callbacks),
         # unless the simulated mocap must read its truth here
-        separate = len(specs) > SEPARATE_ABOVE and not args.mocap
+        separate = len(specs) > LARGE_ABOVE and not args.mocap
         with (SwarmProcess if separate else SimSwarm)(specs) as swarm:
             source = sim_mocap(cfg, swarm) if args.mocap else None
             opts = _options(args, "sim", set_params=not args.keep_params, mocap_source=source)

@@ -219,6 +219,7 @@ def _operator_console(flight: Flight):
 # with the ground station: its vehicles step at 50 Hz and stream what the ground station
 # reads at the control rate (PX4 SITL streams more; 33 vehicles at those rates take the
 # whole of 2 cores and starve the control loop and MAVSDK's parameter protocol).
+LARGE_ABOVE = 9  # vehicles: a larger simulated swarm is "large" (sim: in its own process)
 LARGE_SWARM = {"physics_rate": 50.0,
                "rates": {"ATTITUDE": 2.0, "ATTITUDE_QUATERNION": 10.0,
                          "LOCAL_POSITION_NED": 33.0, "GLOBAL_POSITION_INT": 5.0}}
@@ -255,7 +256,7 @@ def sim_layout(pursuers: int, base_port: int = PX4_BASE_PORT, host: str = "127.0
                                                                   arena["hi"])}, **params}
         kw = {"remote_port": ports[i], "local_port": 0} if ports else {}
         spec = VehicleSpec(instance=i, spawn=spawn, base_port=base_port, host=host,
-                           **{"boot_time": 0.5, **(LARGE_SWARM if n > 9 else {}), **kw,
+                           **{"boot_time": 0.5, **(LARGE_SWARM if n > LARGE_ABOVE else {}), **kw,
                               **spec_kw, "params": params})
         specs.append(spec)
         vehicles.append(VehicleConfig(name, role, f"udpin://{host}:{spec.remote}", spec.sysid,

@@ -126,10 +126,9 @@ class Control:
         oldest = max(oldest, tsample.age if known else 0.0)
         self._note_links(samples, active, known, tsample, now, emit)
 
-        # each measurement's age: the predictor looks that much further ahead (a mocap
-        # target's estimate is for now)
-        tage = self.target_source.age(now) if hasattr(self.target_source, "age") else 0.0
-        ages = np.array([s.age for s in samples] + [tage if known else 0.0])
+        # each measurement's age: the predictor looks that much further ahead
+        ages = np.array([s.age for s in samples]
+                        + [self.target_source.age(now) if known else 0.0])
         out = self.mission.step(t, pos, vel, tpos, tvel, active=active, target_known=known,
                                 ages=ages)
         commands = np.full((n, 3), np.nan)

@@ -110,6 +110,10 @@ class MocapTarget:
             return np.full(3, np.nan), np.zeros(3), False
         return est[0], est[1], self.fusion.state_of(self.fusion.target_body, now) != "lost"
 
+    def age(self, now: float) -> float:
+        """The filter's estimate is for `now`."""
+        return 0.0
+
 
 class ObservedTarget:
     """A target without a link, as the mocap sees it: what the tick and the view read of
