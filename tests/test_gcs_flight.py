@@ -358,6 +358,8 @@ def test_px4_taking_a_vehicle_out_of_offboard_is_an_event_with_its_reason():
             assert not any(t.startswith(("c2", "target")) for t in texts), texts
             await flight.land_all()
             await flight.safe_ending()
+            assert {o.name: o.state for o in flight.outcomes} == {
+                "c1": "landed", "c2": "landed", "target": "landed"}, flight.outcomes
         finally:
             flight.close()
             await close_all(instances, links)
