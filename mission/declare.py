@@ -25,6 +25,7 @@ from __future__ import annotations
 import collections
 import collections.abc
 import dataclasses
+import functools
 import math
 import numbers
 import types
@@ -98,7 +99,10 @@ def spec_of(f: dataclasses.Field) -> Spec:
     return f.metadata.get("spec", Spec())
 
 
+@functools.cache
 def _hints(cls: type) -> dict[str, Any]:
+    """The class's resolved annotations, once per class (resolving them is slow: 4 ms
+    of every simulated episode went there). Callers only read the dict."""
     return typing.get_type_hints(cls)
 
 
@@ -338,7 +342,16 @@ def kernel_type(example: Any, name: str, module: str) -> type:
 
 
 def kernel_values(obj: Any, tuple_type: type) -> Any:
-    """`obj` flattened into `tuple_type` (from kernel_type)."""
+    """`obj` flattened into `tuple_type` (from kernel_type); remembered for the last
+    settings flattened (an evaluation flattens the same few thousands of times)."""
+    try:
+        return _kernel_values_cached(obj, tuple_type)
+    except TypeError:  # unhashable settings (a list where a tuple belongs): no cache
+        return tuple_type(**dict(_kernel_items(obj)))
+
+
+@functools.lru_cache(maxsize=256)
+def _kernel_values_cached(obj: Any, tuple_type: type) -> Any:
     return tuple_type(**dict(_kernel_items(obj)))
 
 

@@ -33,10 +33,12 @@ bind. A violated pair asks each active vehicle for half the missing acceleration
 it from the active one against an inactive obstacle; what one cannot give, the other
 takes). A vehicle gives it by setting its along-n velocity error to alpha tau and
 shrinking its sideways error just enough to stay unsaturated (braking first) and inside
-|u| <= v_max: speed saturation is part of each step and never undoes a correction. Pairs
-beyond a screen radius, or whose requirement no command can miss, cost one vectorised
-distance test. When no pair is at risk the commands pass unchanged (after saturation to
-v_max). Coincident vehicles (d < 1e-9 m) are pushed apart along +x for the lower index.
+|u| <= v_max: speed saturation is part of each step and never undoes a correction; a
+pair neither vehicle can give more waits until one of their commands changes. Pairs are
+found by a sweep over the vehicles sorted by x, so those beyond the largest screen radius
+are never visited; pairs beyond their own screen radius, or whose requirement no command
+can miss, cost one distance test. When no pair is at risk the commands pass unchanged
+(after saturation to v_max). Coincident vehicles (d < 1e-9 m) are pushed apart along +x for the lower index.
 
 Where the guarantee ends: model error (tau, a_max, gain) beyond what margin and the
 braking share absorb; obstacles that accelerate; crowds that no commands can separate
@@ -187,6 +189,40 @@ def _steer(u, acc, vel, i, nx, ny, nz, alpha, tau, a_max, v_max):
     return got
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _screen_radius(sp, c, keep, a_max, tau, dt, a_lo, t_b, h1):
+    """The screen's distance at closing speed sp >= 0 for c active vehicles in the pair:
+    a pair at least this far apart cannot bind this period, whatever the commands."""
+    ct = a_max * c * tau
+    k = ct + a_lo * c * t_b * sp / (sp + ct + 1e-12)
+    return keep + (2.0 * sp + k) * dt + (sp + k) * (sp + k) * h1 * (1.5 - 0.5 * c)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _screen_bound(sp, keep, a_max, tau, dt, a_lo, t_b, h1):
+    """Above the screen radius of any pair closing at most sp (one or two active)."""
+    r = max(_screen_radius(sp, 1.0, keep, a_max, tau, dt, a_lo, t_b, h1),
+            _screen_radius(sp, 2.0, keep, a_max, tau, dt, a_lo, t_b, h1))
+    return r * (1.0 + 1e-9) + 1e-9
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _screened_in(px, py, pz, vx, vy, vz, na, i, j, keep, a_max, tau, dt, a_lo, t_b, h1):
+    """The pair screen's test (1) for i < j: True if the pair may bind this period."""
+    dx = px[i] - px[j]
+    dy = py[i] - py[j]
+    dz = pz[i] - pz[j]
+    d = np.sqrt(dx * dx + dy * dy + dz * dz)
+    near = d < _COINCIDENT
+    s = -(dx * (vx[i] - vx[j]) + dy * (vy[i] - vy[j]) + dz * (vz[i] - vz[j])) / (
+        _COINCIDENT if near else d
+    )
+    c = na[i] + na[j]
+    sp = s if s > 0.0 else 0.0
+    r = _screen_radius(sp, c, keep, a_max, tau, dt, a_lo, t_b, h1)
+    return (c > 0.0) and (near or d < r)
+
+
 @njit(cache=True, error_model="numpy")
 def separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt=DT, margin=MARGIN):
     """Filter velocity commands for separation; returns the number of pairs corrected.
@@ -219,7 +255,8 @@ def separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt=D
         else:
             for a in range(3):
                 u[i, a] = vel[i, a]
-    # Pair screen. (1) Vectorised over all pairs: distance d and closing speed s; with
+    # Pair screen. (1) Over the pairs the sweep (0) below visits: distance d and closing
+    # speed s; with
     # c = a_max (number of active vehicles), the most closing acceleration any commands
     # give, a pair cannot bind if, with s+ = max(s, 0),
     #   d >= keep + (2 s+ + K) dt + (s+ + K)^2 / (2 a_b),
@@ -239,74 +276,75 @@ def separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt=D
     beta = 1.0 - np.exp(-dt / tau)
     t_b = dt / beta
     h1 = 0.5 / a_lo
-    rf = np.empty(n, dtype=np.int64)
-    m_max = n * (n - 1) // 2  # only the used part of this is ever touched
-    cj = np.empty(m_max, dtype=np.int32)
-    row = np.empty(n + 1, dtype=np.int64)  # survivors of row i: cj[row[i]:row[i + 1]]
-    m1 = 0
+    # (0) Sweep: vehicles sorted by x; a pair farther apart than the screen radius at the
+    # largest closing speed it can have (s+ <= |v_i| + the fastest speed) is never
+    # visited, so the pairwise work grows with the neighbours, not with N^2.
+    speed = np.empty(n)
+    v_big = 0.0
     for i in range(n):
-        row[i] = m1
-        xi, yi, zi = px[i], py[i], pz[i]
-        ui, wi, ti = vx[i], vy[i], vz[i]
-        ai = na[i]
-        for j in range(i + 1, n):
-            dx = xi - px[j]
-            dy = yi - py[j]
-            dz = zi - pz[j]
-            d = np.sqrt(dx * dx + dy * dy + dz * dz)
-            near = d < _COINCIDENT
-            s = -(dx * (ui - vx[j]) + dy * (wi - vy[j]) + dz * (ti - vz[j])) / (
-                _COINCIDENT if near else d
-            )
-            c = ai + na[j]
-            sp = s if s > 0.0 else 0.0
-            ct = a_max * c * tau
-            a_b = a_lo * c
-            k = ct + a_b * t_b * sp / (sp + ct + 1e-12)
-            r = keep + (2.0 * sp + k) * dt + (sp + k) * (sp + k) * h1 * (1.5 - 0.5 * c)
-            rf[j] = 1 if (c > 0.0) & ((d < r) | near) else 0
-        for j in range(i + 1, n):  # branch-free compaction
-            cj[m1] = j
-            m1 += rf[j]
-    row[n] = m1
+        speed[i] = np.sqrt(vx[i] * vx[i] + vy[i] * vy[i] + vz[i] * vz[i])
+        v_big = max(v_big, speed[i])
+    order = np.argsort(px)
+    m_max = n * (n - 1) // 2  # only the used part of this is ever touched
+    keys = np.empty(m_max, dtype=np.int64)  # survivors, as lo * n + hi
+    m1 = 0
+    for a in range(n):
+        i = order[a]
+        rb = _screen_bound(speed[i] + v_big, keep, a_max, tau, dt, a_lo, t_b, h1)
+        rb2 = rb * rb
+        for b in range(a + 1, n):
+            j = order[b]
+            if px[j] - px[i] > rb:
+                break
+            dx = px[i] - px[j]
+            dy = py[i] - py[j]
+            dz = pz[i] - pz[j]
+            if dx * dx + dy * dy + dz * dz >= rb2:
+                continue
+            lo, hi = (i, j) if i < j else (j, i)
+            if _screened_in(px, py, pz, vx, vy, vz, na, lo, hi, keep, a_max, tau, dt, a_lo,
+                            t_b, h1):
+                keys[m1] = lo * n + hi
+                m1 += 1
+    keys = np.sort(keys[:m1])  # the pairs in (i, j) order, as a full scan finds them
     slope = 1.0 / dt
     pi = np.empty(m1, dtype=np.int32)
     pj = np.empty(m1, dtype=np.int32)
     geo = np.empty((m1, 4))  # nx, ny, nz, required opening acceleration
     m = 0
-    for i in range(n):
-        for q in range(row[i], row[i + 1]):
-            j = cj[q]
-            dx = px[i] - px[j]
-            dy = py[i] - py[j]
-            dz = pz[i] - pz[j]
-            d = np.sqrt(dx * dx + dy * dy + dz * dz)
-            if d < _COINCIDENT:
-                nx, ny, nz = 1.0, 0.0, 0.0
-            else:
-                nx, ny, nz = dx / d, dy / d, dz / d
-            s = -(nx * (vx[i] - vx[j]) + ny * (vy[i] - vy[j]) + nz * (vz[i] - vz[j]))
-            c = na[i] + na[j]
-            a_b = a_lo * c
-            v0 = a_b * dt
-            v02 = v0 * v0
-            ta = 2.0 * a_b
-            y = d - keep
-            s_l = np.sqrt(v02 + ta * y) - v0 if y >= 0.0 else y * slope
-            y1 = y - s * dt
-            s_1 = np.sqrt(v02 + ta * y1) - v0 if y1 >= 0.0 else y1 * slope
-            gap = s_l - s
-            s_next = s_1 - (1.0 - beta) * (gap if gap > 0.0 else 0.0)
-            areq = (s - s_next) / (beta * tau)
-            if areq <= -a_max * c:  # no command can make this pair bind
-                continue
-            pi[m] = i
-            pj[m] = j
-            geo[m, 0] = nx
-            geo[m, 1] = ny
-            geo[m, 2] = nz
-            geo[m, 3] = areq
-            m += 1
+    for q0 in range(m1):
+        i = keys[q0] // n
+        j = keys[q0] % n
+        dx = px[i] - px[j]
+        dy = py[i] - py[j]
+        dz = pz[i] - pz[j]
+        d = np.sqrt(dx * dx + dy * dy + dz * dz)
+        if d < _COINCIDENT:
+            nx, ny, nz = 1.0, 0.0, 0.0
+        else:
+            nx, ny, nz = dx / d, dy / d, dz / d
+        s = -(nx * (vx[i] - vx[j]) + ny * (vy[i] - vy[j]) + nz * (vz[i] - vz[j]))
+        c = na[i] + na[j]
+        a_b = a_lo * c
+        v0 = a_b * dt
+        v02 = v0 * v0
+        ta = 2.0 * a_b
+        y = d - keep
+        s_l = np.sqrt(v02 + ta * y) - v0 if y >= 0.0 else y * slope
+        y1 = y - s * dt
+        s_1 = np.sqrt(v02 + ta * y1) - v0 if y1 >= 0.0 else y1 * slope
+        gap = s_l - s
+        s_next = s_1 - (1.0 - beta) * (gap if gap > 0.0 else 0.0)
+        areq = (s - s_next) / (beta * tau)
+        if areq <= -a_max * c:  # no command can make this pair bind
+            continue
+        pi[m] = i
+        pj[m] = j
+        geo[m, 0] = nx
+        geo[m, 1] = ny
+        geo[m, 2] = nz
+        geo[m, 3] = areq
+        m += 1
     hit = np.zeros(m, dtype=np.bool_)
     stamp = np.zeros(n, dtype=np.int64)  # step at which each vehicle's command last changed
     seen = np.full(m, -1, dtype=np.int64)  # step at which each pair was last found met
@@ -348,7 +386,7 @@ def separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt=D
             else:
                 got = _steer(u, acc, vel, j, -nx, -ny, -nz, -aj_n + e, tau, a_max, v_max) + aj_n
                 stamp[j] = step
-            if e - got <= _TOL:
+            if e - got <= _TOL or got <= _TOL:  # met, or nothing more to give
                 seen[q] = step
         if fixes == 0:
             break

@@ -212,7 +212,7 @@ def separation_filter_numpy(pos, vel, cmd, active, r_min, a_max, v_max, tau, dt=
             else:
                 got = _steer(u, acc, v, j, -nx, -ny, -nz, -aj_n + e, tau, a_max, v_max) + aj_n
                 stamp[j] = step
-            if e - got <= _TOL:
+            if e - got <= _TOL or got <= _TOL:  # met, or nothing more to give
                 seen[q] = step
         if fixes == 0:
             break

@@ -68,7 +68,7 @@ beside the one kernel they parameterise.
 from __future__ import annotations
 
 import math
-from dataclasses import astuple, dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 from numba import njit
@@ -151,7 +151,7 @@ class VehicleParams(Settings):
 
     def packed(self) -> np.ndarray:
         """The constants as a float64 array in the P_* layout, for the njit kernels."""
-        return np.array(astuple(self), dtype=np.float64)
+        return np.array([getattr(self, f.name) for f in fields(self)], dtype=np.float64)
 
     @classmethod
     def from_packed(cls, p) -> VehicleParams:

@@ -77,6 +77,37 @@ def test_agrees_in_large_crowds():
         assert np.abs(ref - out).max() <= ATOL
 
 
+def test_the_sweep_finds_every_pair_a_full_scan_finds():
+    """The compiled filter visits only pairs within the largest screen radius (vehicles
+    sorted by x); the reference screens all pairs. Spread swarms with clusters, fast
+    and slow vehicles, and a cluster stacked on one x: the same commands."""
+    rng = np.random.default_rng(11)
+    for n, spread in [(60, 80.0), (120, 200.0), (120, 30.0)]:
+        centres = rng.uniform(-spread, spread, (8, 3))
+        pos = centres[rng.integers(0, 8, n)] + rng.normal(0, 1.0, (n, 3))
+        pos[: n // 10, 0] = pos[0, 0]  # equal x: the sort's ties
+        speed = rng.choice([0.0, 1.0, 5.0], size=(n, 1))
+        vel = speed * rng.normal(size=(n, 3)) / np.sqrt(3)
+        cmd = -vel + rng.normal(0, 2.0, (n, 3))
+        active = rng.random(n) > 0.1
+        out, k, ref = _both(pos, vel, cmd, active)
+        assert k > 0
+        assert np.abs(ref - out).max() <= ATOL
+    # Head-on pairs at full speed from 4 to 40 m apart along x: the far ones bind
+    # only through their closing speed, at the edge of the sweep's reach.
+    gaps = np.linspace(4.0, 40.0, 25)
+    pos = np.zeros((50, 3))
+    pos[0::2, 0] = -gaps / 2
+    pos[1::2, 0] = gaps / 2
+    pos[:, 1] = 100.0 * np.repeat(np.arange(25), 2)
+    vel = np.zeros((50, 3))
+    vel[0::2, 0] = V_MAX
+    vel[1::2, 0] = -V_MAX
+    out, k, ref = _both(pos, vel, vel.copy(), np.ones(50, bool))
+    assert k >= 5
+    assert np.abs(ref - out).max() <= ATOL
+
+
 coord = st.floats(-2.0, 2.0, allow_nan=False)
 vec = st.tuples(coord, coord, coord)
 
