@@ -38,7 +38,8 @@ pair neither vehicle can give more waits until one of their commands changes. Pa
 found by a sweep over the vehicles sorted by x, so those beyond the largest screen radius
 are never visited; pairs beyond their own screen radius, or whose requirement no command
 can miss, cost one distance test. When no pair is at risk the commands pass unchanged
-(after saturation to v_max). Coincident vehicles (d < 1e-9 m) are pushed apart along +x for the lower index.
+(after saturation to v_max). Coincident vehicles (d < 1e-9 m) are pushed apart along +x
+for the lower index.
 
 Where the guarantee ends: model error (tau, a_max, gain) beyond what margin and the
 braking share absorb; obstacles that accelerate; crowds that no commands can separate
