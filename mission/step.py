@@ -56,7 +56,7 @@ from mission.predict import (
     predictor_params,
     velocity_bias,
 )
-from mission.safety import separation_filter
+from mission.safety import MARGIN, separation_filter
 from mission.vehicle import P_DELAY_H, P_DRAG_H, P_DRAG_V, P_GAIN, P_KP_H, P_KP_V
 
 SOLVER_RICCATI = 0
@@ -68,11 +68,17 @@ RING_FIELD = 1
 F_RING_ANGLE, F_DWELL, F_CAPTURED, F_CAPTURE_TIME, F_STARTED, F_K = range(6)
 F_TVEL, F_TACC, F_TSEEN = 6, 9, 12
 F_TBIAS = 13  # the target's velocity-bias filter (7 slots, mission.predict.bias_filter)
-N_FSTATE = 20
+F_LAST_T, F_HOLD, F_HOLD_T = 20, 21, 22  # the last tick's time; the hold the filter plans
+N_FSTATE = 23
 # m/s^2: how far the predicted PX4 integrator may stray from holding the measured
 # velocity (a 5 m/s step takes it about 2 m/s^2 away, briefly).
 I_SPAN = 2.5
 MAX_LATE = 0.5  # s: the most a measurement's age can add to the prediction horizon
+# A tick that came late (the ground station missed ticks) held the last commands longer
+# than dt: the separation filter plans for the longest hold of the last HOLD_MEMORY s,
+# up to MAX_HOLD.
+HOLD_MEMORY = 2.0  # s
+MAX_HOLD = 0.25  # s
 # Per-tick counters returned in `info`.
 I_FILTERED, I_FENCED, I_ASSIGNED, I_GAME_FAIL = range(4)
 N_INFO = 4
@@ -97,6 +103,23 @@ def new_outputs(n):
 
 
 @njit(cache=True)
+def filter_hold(kp, t, fstate):
+    """How long the separation filter must expect this tick's commands to be held: dt,
+    or the longest interval between ticks of the last HOLD_MEMORY s (whole ticks: a
+    ground station that missed ticks held its commands that much longer)."""
+    hold = kp.dt
+    if fstate[F_STARTED] > 0:
+        hold = max(1.0, round((t - fstate[F_LAST_T]) / kp.dt)) * kp.dt
+        if hold < fstate[F_HOLD] and t - fstate[F_HOLD_T] < HOLD_MEMORY:
+            hold = fstate[F_HOLD]
+        else:
+            fstate[F_HOLD] = hold
+            fstate[F_HOLD_T] = t
+    fstate[F_LAST_T] = t
+    return min(hold, MAX_HOLD)
+
+
+@njit(cache=True)
 def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, assigned,
                 fstate, ap_grid, ae_grid, pstate, cmd, centre, pred, a_p, conv, iters, sub,
                 info, late):
@@ -115,6 +138,7 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
     n = pos.shape[0]
     cmd[:] = 0.0
     info[:] = 0
+    hold = filter_hold(kp, t, fstate)
     n_active = 0
     for i in range(n):
         if active[i]:
@@ -342,7 +366,7 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
         allc[n] = tvel
         filtered = np.empty((n + 1, 3))
         info[I_FILTERED] = separation_filter(allp, allv, allc, alla, 2 * kp.r_s, kp.a_max,
-                                             kp.v_max, kp.tau, filtered)
+                                             kp.v_max, kp.tau, filtered, hold, MARGIN)
         for i in range(n):
             if active[i]:
                 for a in range(3):

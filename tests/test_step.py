@@ -227,3 +227,40 @@ def test_older_telemetry_is_predicted_further_ahead():
                  np.array([0.1, 0.4]), *out)
     ahead = out[0][:, 0]
     assert 0.05 < ahead[0] < 0.15 and 0.3 < ahead[1] < 0.5, ahead
+
+
+def test_the_filter_plans_for_the_hold_a_late_tick_showed():
+    """A ground station that missed ticks holds its commands longer than dt: after a
+    tick that came 3 dt late, the separation filter brakes a closing pair harder (for
+    HOLD_MEMORY s), and ticks on time plan for one dt (the simulator's case)."""
+    from mission.step import HOLD_MEMORY, filter_hold
+
+    p = MissionParams()
+    pos = np.array([[0.0, -1.0, 3.0], [0.0, 1.0, 3.0]])
+    vel = np.array([[0.0, 2.0, 0.0], [0.0, -2.0, 0.0]])  # closing at 4 m/s, 2 m apart
+    tpos, tvel = np.array([6.0, 0.0, 3.0]), np.zeros(3)
+
+    def closing(times):
+        m = Mission(p, 2)
+        for t in times:
+            out = m.step(t, pos, vel, tpos, tvel)
+        c = out.commands
+        return c[0, 1] - c[1, 1], out.filtered
+
+    on_time, k_on = closing([0.0, p.dt, 2 * p.dt])
+    late, k_late = closing([0.0, 3 * p.dt, 4 * p.dt])
+    assert k_on > 0 and k_late > 0
+    assert late < on_time - 0.5, (late, on_time)  # opens faster
+
+    f = np.zeros(32)
+    kp = p.kernel()
+    assert filter_hold(kp, 0.0, f) == kp.dt  # the first tick
+    f[4] = 1.0  # started
+    assert filter_hold(kp, kp.dt, f) == kp.dt
+    assert filter_hold(kp, 5 * kp.dt, f) == pytest.approx(4 * kp.dt)
+    ticks = np.arange(6, 6 + int(HOLD_MEMORY / kp.dt) + 3) * kp.dt  # on time again
+    holds = np.array([filter_hold(kp, t, f) for t in ticks])
+    remembered = ticks - 5 * kp.dt < HOLD_MEMORY
+    assert np.allclose(holds[remembered], 4 * kp.dt) and remembered.sum() > 10
+    assert np.allclose(holds[~remembered], kp.dt) and (~remembered).sum() >= 2
+    assert filter_hold(kp, 100.0, f) == pytest.approx(0.25)  # at most MAX_HOLD
