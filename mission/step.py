@@ -138,7 +138,7 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
     n = pos.shape[0]
     cmd[:] = 0.0
     info[:] = 0
-    hold = filter_hold(kp, t, fstate)
+    held = filter_hold(kp, t, fstate)  # s the commands may stand
     n_active = 0
     for i in range(n):
         if active[i]:
@@ -366,7 +366,7 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
         allc[n] = tvel
         filtered = np.empty((n + 1, 3))
         info[I_FILTERED] = separation_filter(allp, allv, allc, alla, 2 * kp.r_s, kp.a_max,
-                                             kp.v_max, kp.tau, filtered, hold, MARGIN)
+                                             kp.v_max, kp.tau, filtered, held, MARGIN)
         for i in range(n):
             if active[i]:
                 for a in range(3):
