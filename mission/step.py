@@ -365,8 +365,19 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
         allv[n] = tvel
         allc[n] = tvel
         filtered = np.empty((n + 1, 3))
+        # Late telemetry: each state is predicted over its age from the commands sent,
+        # but what a vehicle did meanwhile beyond the model is unknown: up to
+        # a_max late^2 / 2 each way, so the pairs keep that much more apart (the latest
+        # measurement's lateness counts for every pair).
+        worst = 0.0
+        for i in range(n):
+            if active[i]:
+                worst = max(worst, late[i])
+        if target_known:
+            worst = max(worst, late[n])
+        margin = MARGIN + kp.a_max * worst * worst
         info[I_FILTERED] = separation_filter(allp, allv, allc, alla, 2 * kp.r_s, kp.a_max,
-                                             kp.v_max, kp.tau, filtered, held, MARGIN)
+                                             kp.v_max, kp.tau, filtered, held, margin)
         for i in range(n):
             if active[i]:
                 for a in range(3):

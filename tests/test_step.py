@@ -264,3 +264,25 @@ def test_the_filter_plans_for_the_hold_a_late_tick_showed():
     assert np.allclose(holds[remembered], 4 * kp.dt) and remembered.sum() > 10
     assert np.allclose(holds[~remembered], kp.dt) and (~remembered).sum() >= 2
     assert filter_hold(kp, 100.0, f) == pytest.approx(0.25)  # at most MAX_HOLD
+
+
+def test_late_telemetry_widens_the_separation_the_filter_keeps():
+    """A vehicle whose telemetry is late may have done anything the model did not
+    predict meanwhile: the filter keeps a_max late^2 more between every pair, so a
+    closing pair is braked harder; telemetry on time keeps the plain margin."""
+    p = MissionParams()
+    pos = np.array([[0.0, -0.5, 3.0], [0.0, 0.5, 3.0]])  # 1 m apart, closing at 1 m/s
+    vel = np.array([[0.0, 0.5, 0.0], [0.0, -0.5, 0.0]])
+    tpos, tvel = np.array([6.0, 0.0, 3.0]), np.zeros(3)
+
+    def step(age):
+        m = Mission(p, 2)
+        ages = np.array([age, p.telemetry_age, p.telemetry_age])
+        for k in range(3):
+            out = m.step(k * p.dt, pos, vel, tpos, tvel, ages=ages)
+        return out.commands[0, 1] - out.commands[1, 1], out.filtered
+
+    fresh, k_fresh = step(p.telemetry_age)
+    late, k_late = step(p.telemetry_age + 0.25)
+    assert k_fresh == 0 and k_late > 0
+    assert late < fresh - 0.5, (late, fresh)  # opens instead of closing
