@@ -11,7 +11,7 @@ time and this process's CPU (the goals: 4 + 1 p99 jitter < 3 ms, no overruns, ag
 16 + 1 jitter < 5 ms). `--quick`: 4 + 1 vehicles, 5 s of mission (a smoke run). A flight
 that fails, or leaves a vehicle off the ground, is reported and the exit code is 1.
 `--flights K`: K flights per N, a row each, with the closest pair (2 r_s = 0.3 m), for
-issue 15's 32 + 1 (on 2 cores: captured in 6 of 10, closest under 0.3 m in 6 of 10).
+issue 15's 32 + 1 (on 2 cores: 7 of 8 captured, closest under 0.3 m in 2 of 8).
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ import socket
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import asynccontextmanager, closing
+from contextlib import asynccontextmanager
 from dataclasses import dataclass
 
 import mavsdk
@@ -34,23 +34,46 @@ def quiet_mavsdk() -> None:
         _quiet = True
 
 
-def free_udp_ports(n: int) -> list[int]:
-    """n distinct UDP ports free on 127.0.0.1 right now (held open until all are found)."""
-    socks = []
+def _ephemeral_low() -> int:
+    """The lowest port the kernel hands out for a bind to port 0 (Linux: 32768)."""
     try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            with closing(s):
-                pass
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+            return int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
 
 
-_BASES = iter(range(20000 + (os.getpid() % 50) * 400, 60000, 97))
+# Ports the tests choose come from below the kernel's ephemeral range: a simulated vehicle
+# binds its own socket to port 0, and a port chosen by binding to 0 and closing again
+# could be handed to one of them before the ground station binds it (seen: "Bind error:
+# Address already in use" at the start of a 33-vehicle flight).
+_LOW = _ephemeral_low()
+_SPLIT = 10000 + (_LOW - 10000) // 3  # free_udp_ports below, free_base_port above
+_SINGLES = iter(range(10000 + (os.getpid() % 50) * 100, _SPLIT))
+_BASES = iter(range(_SPLIT + (os.getpid() % 50) * 97, _LOW - 300, 97))
 _BASES_LOCK = threading.Lock()
+
+
+def _bindable(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        try:
+            sock.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_udp_ports(n: int) -> list[int]:
+    """n distinct UDP ports free on 127.0.0.1 right now, never the same twice in this
+    process, and outside the range the kernel gives sockets bound to port 0."""
+    with _BASES_LOCK:
+        out: list[int] = []
+        for p in _SINGLES:
+            if _bindable(p):
+                out.append(p)
+                if len(out) == n:
+                    return out
+    raise RuntimeError("no free ports")
 
 
 def free_base_port(n: int) -> int:
@@ -59,15 +82,8 @@ def free_base_port(n: int) -> int:
     the same twice in this process (flights start side by side)."""
     with _BASES_LOCK:
         for base in _BASES:
-            ok = True
-            for p in [*range(base, base + n), *range(base + 40, base + 40 + n)]:
-                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-                    try:
-                        sock.bind(("127.0.0.1", p))
-                    except OSError:
-                        ok = False
-                        break
-            if ok:
+            if all(_bindable(p) for p in [*range(base, base + n),
+                                          *range(base + 40, base + 40 + n)]):
                 return base
     raise RuntimeError("no free ports")
 
