@@ -342,8 +342,8 @@ def kernel_type(example: Any, name: str, module: str) -> type:
 
 
 def kernel_values(obj: Any, tuple_type: type) -> Any:
-    """`obj` flattened into `tuple_type` (from kernel_type); remembered for the last
-    settings flattened (an evaluation flattens the same few thousands of times)."""
+    """`obj` flattened into `tuple_type` (from kernel_type); remembered for the last 256
+    settings values (an evaluation flattens the same few thousands of times)."""
     try:
         return _kernel_values_cached(obj, tuple_type)
     except TypeError:  # unhashable settings (a list where a tuple belongs): no cache

@@ -36,7 +36,7 @@ from mission.capture import PIPELINE, gap_error
 from mission.evader import evader_command, initial_state, target_kernel, waypoint_array
 from mission.geofence import target_box
 from mission.params import MissionParams
-from mission.step import MAX_LATE, new_outputs, new_state, step_kernel
+from mission.step import new_outputs, new_state, step_kernel
 from mission.tracking import cv_filter_step
 from mission.vehicle import (
     N_STATE,
@@ -213,8 +213,8 @@ def run_episode_kernel(kp, tk, vp, tvp, mvp, waypoints, pos0, tpos0, seed, t_max
     active = np.ones(n, np.bool_)
     phase, assigned, fstate, ap_grid, ae_grid, pstate = new_state(n, kp.steps)
     cmd, centre, pred, a_p, conv, iters, sub, info = new_outputs(n)
-    # what the ground station would measure: the telemetry `delay` old, not telemetry_age
-    late = np.full(n + 1, min(max(delay - kp.telemetry_age, 0.0), MAX_LATE))
+    # what the ground station would measure: the telemetry `delay` old
+    ages = np.full(n + 1, delay)
     tcmd = np.zeros((1, 3))
     fcmd = np.zeros((n, 3))
     ftcmd = np.zeros((1, 3))
@@ -337,7 +337,7 @@ def run_episode_kernel(kp, tk, vp, tvp, mvp, waypoints, pos0, tpos0, seed, t_max
         # Decide.
         captured = step_kernel(kp, mvp, t, mpos, mvel, active, mtpos, mtvel, True, phase,
                                assigned, fstate, ap_grid, ae_grid, pstate, cmd, centre, pred,
-                               a_p, conv, iters, sub, info, late)
+                               a_p, conv, iters, sub, info, ages)
         metrics[M_FILTERED] += info[0]
         if holding:
             metrics[M_HOLD_FILTERED] += info[0]

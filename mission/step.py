@@ -122,7 +122,7 @@ def filter_hold(kp, t, fstate):
 @njit(cache=True)
 def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, assigned,
                 fstate, ap_grid, ae_grid, pstate, cmd, centre, pred, a_p, conv, iters, sub,
-                info, late):
+                info, ages):
     """Advance the mission one tick; writes cmd (N, 3) and the step's outputs in place.
 
     vp: the vehicle model the mission predicts with (VehicleParams.packed()). pos, vel
@@ -131,13 +131,18 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
     and ae_grid (N, steps + 1, 3) (iterative solver warm start), pstate (N, N_PRED) (the
     predictor). Outputs: centre (3,) the ring centre, pred (N, 3) the game's predicted
     target point (world) per pursuer, a_p (N, 3), conv (N,) bool, iters (N,) int64,
-    sub (4, N, 3) the pipeline sub-commands, info (N_INFO,) int64 counters. late (N + 1,)
-    s: how much older than kp.telemetry_age each vehicle's measurement (then the target's)
-    is, added to its prediction horizon. Returns True once captured.
+    sub (4, N, 3) the pipeline sub-commands, info (N_INFO,) int64 counters. ages (N + 1,)
+    s: each vehicle's measurement's age, then the target's; what one is older than
+    kp.telemetry_age (up to MAX_LATE; not finite: 0) is added to its prediction horizon.
+    Returns True once captured.
     """
     n = pos.shape[0]
     cmd[:] = 0.0
     info[:] = 0
+    late = np.empty(n + 1)
+    for i in range(n + 1):
+        x = ages[i] - kp.telemetry_age
+        late[i] = min(max(x, 0.0), MAX_LATE) if math.isfinite(x) else 0.0
     held = filter_hold(kp, t, fstate)  # s the commands may stand
     n_active = 0
     for i in range(n):
@@ -470,16 +475,13 @@ class Mission:
         active = np.ones(n, np.bool_) if active is None else np.asarray(active, np.bool_)
         tpos = np.ascontiguousarray(tpos, float).reshape(3)
         tvel = np.ascontiguousarray(tvel, float).reshape(3)
-        late = np.zeros(n + 1)
-        if ages is not None:
-            late = np.clip(np.asarray(ages, float).reshape(n + 1) - self._kp.telemetry_age,
-                           0.0, MAX_LATE)
-            late[~np.isfinite(late)] = 0.0
+        ages = (np.full(n + 1, self._kp.telemetry_age) if ages is None
+                else np.ascontiguousarray(ages, float).reshape(n + 1))
         cmd, centre, pred, a_p, conv, iters, sub, info = new_outputs(n)
         captured = step_kernel(self._kp, self._vp, float(t), pos, vel, active, tpos, tvel,
                                bool(target_known), self.phase, self.assigned, self.fstate,
                                self.ap_grid, self.ae_grid, self.pstate, cmd, centre, pred,
-                               a_p, conv, iters, sub, info, late)
+                               a_p, conv, iters, sub, info, ages)
         return StepOutput(
             commands=cmd, phase=self.phase.copy(), assigned=self.assigned.copy(),
             centre=centre, predicted=pred, converged=conv, iterations=iters, sub=sub,
