@@ -39,7 +39,8 @@ ConfigError = SettingError  # the refusal of a configuration; the message names 
 MOVED = {
     "safety": "[safety] is now [flight] (takeoff_altitude, low_battery, link_timeout, "
               "watchdog_timeout); the geofence is [mission.arena] lo / hi, fence_margin is "
-              "[mission.safety] fence_margin, min_separation is 2 x [mission.pipeline] r_s",
+              "[mission.safety] fence_margin, min_separation is [mission.safety] separation "
+              "(at least 2 x [mission.pipeline] r_s)",
 }
 
 

@@ -15,10 +15,13 @@ Methods
   vehicle model (mission.predict), the estimator's velocity bias estimated and flown
   out, a linear tube term, PX4's velocity deficit cancelled through the model instead of
   a velocity-error boost, the target's acceleration fed forward, slots no stiffer than
-  1 m of arc, 1.2 m of ring per UAV.
+  1 m of arc, 1.2 m of ring per UAV; its separation filter keeps 0.55 m between any two
+  vehicles (PX4's goal: no pair under 0.5 m) and allows the target to brake or turn at
+  4 m/s^2 toward a UAV closing on it; the other methods keep 2 r_s and take the target
+  to keep its velocity.
 - `swarmcap-recorded`: `swarmcap` as it flew PX4 SIH in issue 15 (no prediction, the
   paper's tube term, the velocity-error boost k_vel 1.5, lead 0.1 s, the filter on the
-  telemetry as it is): the wobble the vehicle model must reproduce.
+  telemetry as it is and keeping 2 r_s): the wobble the vehicle model must reproduce.
 
 Baselines (the paper's "Flux Guidance" and "Least Squares" are not specified, so these
 are what a user would otherwise reach for; both use the same capture test and filter)
@@ -55,7 +58,7 @@ RECORDED: dict[str, Any] = {
     "pipeline": {"k3": 2.0, "k_vel": 1.5, "tube": "paper", "deficit_ff": False,
                  "accel_ff": 0.0, "spacing_arc": 0.0, "ring_spacing": 0.9},
     "game": {"lead": 0.1},
-    "safety": {"predicted": False},
+    "safety": {"predicted": False, "separation": 0.0, "obstacle_accel": 0.0},
 }
 
 VARIANTS: dict[str, dict[str, Any]] = {

@@ -134,6 +134,14 @@ class SafetyParams(Settings):
     """The separation filter and the geofence on top of either method."""
 
     separation_filter: bool = setting(True, doc="the control-barrier separation filter")
+    separation: float = setting(0.55, unit="m", ge=0,
+                                doc="the least distance the filter keeps between any two "
+                                    "vehicles, the target included (never below 2 r_s; 0: "
+                                    "2 r_s)")
+    obstacle_accel: float = setting(4.0, unit="m/s^2", ge=0, le=20.0,
+                                    doc="an obstacle the filter cannot steer (the target) "
+                                        "may brake or turn toward a UAV closing on it at "
+                                        "this much within the UAV's dead time")
     a_max: float = setting(4.5, unit="m/s^2", gt=0,
                            doc="braking the filter and the fence count on")
     tau: float = setting(0.75, unit="s", ge=0,
@@ -257,6 +265,14 @@ class MissionParams(Settings):
                                               k_vel=p.k_vel * p.r_l / r_l))
 
     def rules(self):
+        sep, p = self.safety.separation, self.pipeline
+        yield ("safety.separation", sep < p.r_l - p.r_x,
+               f"must be < {p.r_l - p.r_x:g} m, r_l - r_x: the ring's inner edge is that far "
+               "from the target")
+        if p.ring_spacing > 0:
+            yield ("safety.separation", sep < p.ring_spacing,
+                   f"must be < pipeline.ring_spacing ({p.ring_spacing:g} m), the ring per "
+                   "UAV: neighbours on the ring could not keep it")
         a, m = self.arena, self.safety.fence_margin
         side = min(h - lo for lo, h in zip(a.lo, a.hi, strict=True))
         yield ("safety.fence_margin", m < side / 2,
@@ -285,6 +301,7 @@ METHOD_PRESETS: dict[str, dict[str, Any]] = {
                      "tube": "paper", "deficit_ff": False, "accel_ff": 0.0,
                      "spacing_arc": 0.0},
         "game": {"solver": "iterative", "accel_time": 0.03, "lead": 0.1},
+        "safety": {"separation": 0.0, "obstacle_accel": 0.0},
     },
 }
 

@@ -41,10 +41,17 @@ can miss, cost one distance test. When no pair is at risk the commands pass unch
 (after saturation to v_max). Coincident vehicles (d < 1e-9 m) are pushed apart along +x
 for the lower index.
 
+Obstacles (inactive rows: the target, a vehicle out of the mission) are taken to keep
+their velocity; with surge > 0, a vehicle heading at one and gaining on it counts up to
+surge more closing speed (min(surge, its own speed toward it, the closing speed)): what
+the obstacle adds by braking or turning toward it before the vehicle's command acts (the
+mission passes the target's 4 m/s^2 over the vehicle's dead time). A vehicle keeping its
+place while an obstacle comes at it, or following one at its speed, is not charged.
+
 Where the guarantee ends: model error (tau, a_max, gain) beyond what margin and the
-braking share absorb; obstacles that accelerate; crowds that no commands can separate
-(more than one pass budget, or more vehicles than the ring holds): such pairs are left
-violated and counted by `constraint_violations`.
+braking share absorb; obstacles that accelerate beyond surge; crowds that no commands can
+separate (more than one pass budget, or more vehicles than the ring holds): such pairs
+are left violated and counted by `constraint_violations`.
 
 Long because the separation filter is one constrained problem: its constraints, solver
 and the compiled kernel that runs both are read together.
@@ -208,7 +215,22 @@ def _screen_bound(sp, keep, a_max, tau, dt, a_lo, t_b, h1):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _screened_in(px, py, pz, vx, vy, vz, na, i, j, keep, a_max, tau, dt, a_lo, t_b, h1):
+def _surge(nx, ny, nz, vx, vy, vz, i, j, i_active, s, surge):
+    """Closing speed added to a pair of one vehicle and one obstacle closing at s: the
+    obstacle may have braked or turned toward the vehicle by `surge` before the
+    vehicle's command acts. It counts while the vehicle itself heads at the obstacle and
+    gains on it, up to the smaller of those speeds (a vehicle keeping its place on a ring
+    the obstacle moves in, or following it at its speed, is not the one closing)."""
+    if i_active:
+        own = -(nx * vx[i] + ny * vy[i] + nz * vz[i])
+    else:
+        own = nx * vx[j] + ny * vy[j] + nz * vz[j]
+    return max(min(surge, own, s), 0.0)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _screened_in(px, py, pz, vx, vy, vz, na, i, j, keep, a_max, tau, dt, a_lo, t_b, h1,
+                 surge):
     """The pair screen's test (1) for i < j: True if the pair may bind this period."""
     dx = px[i] - px[j]
     dy = py[i] - py[j]
@@ -219,13 +241,16 @@ def _screened_in(px, py, pz, vx, vy, vz, na, i, j, keep, a_max, tau, dt, a_lo, t
         _COINCIDENT if near else d
     )
     c = na[i] + na[j]
+    if c == 1.0:
+        s += surge  # the most _surge adds
     sp = s if s > 0.0 else 0.0
     r = _screen_radius(sp, c, keep, a_max, tau, dt, a_lo, t_b, h1)
     return (c > 0.0) and (near or d < r)
 
 
 @njit(cache=True, error_model="numpy")
-def separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt=DT, margin=MARGIN):
+def separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt=DT, margin=MARGIN,
+                      surge=0.0):
     """Filter velocity commands for separation; returns the number of pairs corrected.
 
     pos, vel (N,3): measured positions (m) and velocities (m/s), world frame.
@@ -234,6 +259,8 @@ def separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt=D
     r_min: separation to keep (m). a_max: vehicle acceleration limit (m/s^2).
     v_max: speed limit; active commands are saturated to it. tau: velocity-lag time
     constant (s), > 0. dt: control period (s). margin: metres kept beyond r_min.
+    surge: closing speed (m/s) an obstacle may add toward a vehicle gaining on it (see
+    the module docstring; 0: obstacles keep their velocity).
     out (N,3): filtered commands (may alias cmd). With latency, pass the state at the
     time this command takes effect (`predict_state`). Inputs must be finite. From
     Python pass every argument (numba dispatches omitted defaults slowly), or use
@@ -291,7 +318,7 @@ def separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt=D
     m1 = 0
     for a in range(n):
         i = order[a]
-        rb = _screen_bound(speed[i] + v_big, keep, a_max, tau, dt, a_lo, t_b, h1)
+        rb = _screen_bound(speed[i] + v_big + surge, keep, a_max, tau, dt, a_lo, t_b, h1)
         rb2 = rb * rb
         for b in range(a + 1, n):
             j = order[b]
@@ -304,7 +331,7 @@ def separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt=D
                 continue
             lo, hi = (i, j) if i < j else (j, i)
             if _screened_in(px, py, pz, vx, vy, vz, na, lo, hi, keep, a_max, tau, dt, a_lo,
-                            t_b, h1):
+                            t_b, h1, surge):
                 keys[m1] = lo * n + hi
                 m1 += 1
     keys = np.sort(keys[:m1])  # the pairs in (i, j) order, as a full scan finds them
@@ -326,6 +353,8 @@ def separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt=D
             nx, ny, nz = dx / d, dy / d, dz / d
         s = -(nx * (vx[i] - vx[j]) + ny * (vy[i] - vy[j]) + nz * (vz[i] - vz[j]))
         c = na[i] + na[j]
+        if c == 1.0:
+            s += _surge(nx, ny, nz, vx, vy, vz, i, j, active[i], s, surge)
         a_b = a_lo * c
         v0 = a_b * dt
         v02 = v0 * v0

@@ -108,7 +108,7 @@ def _braking(y, v0, ta, slope):
 
 
 def separation_filter_numpy(pos, vel, cmd, active, r_min, a_max, v_max, tau, dt=DT,
-                            margin=MARGIN):
+                            margin=MARGIN, surge=0.0):
     """Filtered velocity commands (N, 3): what `mission.safety.separation_filter` writes.
 
     Same arguments as the compiled filter without `out` (see its docstring); inactive
@@ -147,6 +147,7 @@ def separation_filter_numpy(pos, vel, cmd, active, r_min, a_max, v_max, tau, dt=
         near, _COINCIDENT, d)
     na = active.astype(np.float64)
     c = na[ii] + na[jj]  # active vehicles in the pair
+    s = np.where(c == 1.0, s + surge, s)  # the most the surge below adds
     sp = np.maximum(s, 0.0)
     ct = a_max * c * tau
     kk = ct + a_lo * c * (dt / beta) * sp / (sp + ct + 1e-12)
@@ -159,6 +160,11 @@ def separation_filter_numpy(pos, vel, cmd, active, r_min, a_max, v_max, tau, dt=
     dd = np.where(far, d, 1.0)[:, None]
     nv = np.where(far[:, None], dx / dd, np.array([1.0, 0.0, 0.0]))
     s = -(nv[:, 0] * dv[:, 0] + nv[:, 1] * dv[:, 1] + nv[:, 2] * dv[:, 2])
+    # Against an obstacle (one vehicle active): it may have braked or turned toward the
+    # vehicle by `surge`, counted while the vehicle heads at it and gains on it.
+    vi, vj = vel[ii], vel[jj]
+    own = np.where(active[ii], -(nv * vi).sum(axis=1), (nv * vj).sum(axis=1))
+    s = np.where(c == 1.0, s + np.maximum(np.minimum(np.minimum(surge, own), s), 0.0), s)
     a_b = a_lo * c
     v0 = a_b * dt
     y = d - keep

@@ -57,7 +57,7 @@ from mission.predict import (
     velocity_bias,
 )
 from mission.safety import MARGIN, separation_filter
-from mission.vehicle import P_DELAY_H, P_DRAG_H, P_DRAG_V, P_GAIN, P_KP_H, P_KP_V
+from mission.vehicle import P_ATT_P, P_DELAY_H, P_DRAG_H, P_DRAG_V, P_GAIN, P_KP_H, P_KP_V
 
 SOLVER_RICCATI = 0
 ASSIGN_GREEDY = 0
@@ -100,6 +100,12 @@ def new_outputs(n):
     return (np.zeros((n, 3)), np.zeros(3), np.zeros((n, 3)), np.zeros((n, 3)),
             np.zeros(n, np.bool_), np.zeros(n, np.int64), np.zeros((4, n, 3)),
             np.zeros(N_INFO, np.int64))
+
+
+@njit(cache=True)
+def keep_apart(kp):
+    """The distance the separation filter keeps: safety.separation, at least 2 r_s."""
+    return max(2.0 * kp.r_s, kp.separation)
 
 
 @njit(cache=True)
@@ -381,8 +387,10 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
         if target_known:
             worst = max(worst, late[n])
         margin = MARGIN + kp.a_max * worst * worst
-        info[I_FILTERED] = separation_filter(allp, allv, allc, alla, 2 * kp.r_s, kp.a_max,
-                                             kp.v_max, kp.tau, filtered, held, margin)
+        # The target may brake or turn toward a UAV within the UAV's dead time.
+        surge = kp.obstacle_accel * (vp[P_DELAY_H] + 1.0 / vp[P_ATT_P])
+        info[I_FILTERED] = separation_filter(allp, allv, allc, alla, keep_apart(kp), kp.a_max,
+                                             kp.v_max, kp.tau, filtered, held, margin, surge)
         for i in range(n):
             if active[i]:
                 for a in range(3):

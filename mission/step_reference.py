@@ -157,7 +157,9 @@ class ReferenceStep:
             allv = np.vstack([vel, tvel])
             allc = np.vstack([cmd, tvel])
             alla = np.append(active, False)
-            out = separation_filter_numpy(allp, allv, allc, alla, 2 * p.pipeline.r_s, s.a_max,
-                                          p.pipeline.v_max, s.tau)
+            keep = max(2 * p.pipeline.r_s, s.separation)
+            surge = s.obstacle_accel * p.vehicle.dead_time
+            out = separation_filter_numpy(allp, allv, allc, alla, keep, s.a_max,
+                                          p.pipeline.v_max, s.tau, surge=surge)
             cmd = np.where(active[:, None], out[:n], cmd)
         return cmd

@@ -401,3 +401,28 @@ def test_bad_input(kwargs):
         filter_commands(np.zeros((2, 2)), pos, pos)
     with pytest.raises(ValueError):
         filter_commands(pos, np.full((2, 3), np.inf), pos)
+
+
+def test_a_vehicle_closing_on_an_obstacle_allows_for_it_braking():
+    """surge: an obstacle the filter cannot steer (the target) may brake or turn toward a
+    vehicle by that much before the vehicle's command acts. A vehicle gaining on it is
+    braked earlier; one keeping its place while the obstacle comes at it, or following
+    it at its speed, is filtered as without the allowance."""
+    from mission.safety import DT, MARGIN, separation_filter
+
+    def run(vel_uav, vel_obstacle, surge, d=1.6):
+        pos = np.array([[0.0, 0.0, 3.0], [d, 0.0, 3.0]])
+        vel = np.array([vel_uav, vel_obstacle], dtype=float)
+        cmd = vel.copy()
+        out = np.empty_like(cmd)
+        k = separation_filter(pos, vel, cmd, np.array([True, False]), 0.55, 4.5, 5.0, 0.75,
+                              out, DT, MARGIN, surge)
+        return out[0, 0], k
+
+    # Gaining on it at 1 m/s (3 against 2), 1.6 m apart: left alone without the surge.
+    free, k0 = run([3.0, 0, 0], [2.0, 0, 0], 0.0)
+    braked, k1 = run([3.0, 0, 0], [2.0, 0, 0], 1.0)
+    assert k0 == 0 and free == 3.0 and k1 == 1 and braked < 2.9, (free, braked)
+    for v_uav, v_obs in (([0.0, 0, 0], [-1.0, 0, 0]),  # it comes at a vehicle standing
+                         ([2.0, 0, 0], [2.0, 0, 0])):  # followed at its own speed
+        assert run(v_uav, v_obs, 0.0) == run(v_uav, v_obs, 1.0)

@@ -13,13 +13,15 @@ ATOL = 1e-9
 
 
 def _both(pos, vel, cmd, active, r_min=R_MIN, a_max=A_MAX, v_max=V_MAX, tau=TAU, dt=DT,
-          margin=MARGIN):
+          margin=MARGIN, surge=0.0):
     """(numba out, pairs corrected, numpy out) for one state."""
     pos, vel, cmd = (np.ascontiguousarray(x, dtype=np.float64) for x in (pos, vel, cmd))
     active = np.asarray(active, dtype=np.bool_)
     out = np.empty_like(cmd)
-    k = separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt, margin)
-    ref = separation_filter_numpy(pos, vel, cmd, active, r_min, a_max, v_max, tau, dt, margin)
+    k = separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt, margin,
+                          surge)
+    ref = separation_filter_numpy(pos, vel, cmd, active, r_min, a_max, v_max, tau, dt, margin,
+                                  surge)
     return out, k, ref
 
 
@@ -61,7 +63,8 @@ def test_agrees_with_the_compiled_filter(kind):
             pos, vel, cmd, active = _state(rng, kind, n)
             tau = rng.choice([0.1, TAU, 1.0])
             a_max = rng.choice([2.0, A_MAX, 12.0])
-            out, k, ref = _both(pos, vel, cmd, active, a_max=a_max, tau=tau)
+            surge = rng.choice([0.0, 1.0]) if kind == "obstacles" else 0.0
+            out, k, ref = _both(pos, vel, cmd, active, a_max=a_max, tau=tau, surge=surge)
             assert np.allclose(ref, out, rtol=0, atol=ATOL, equal_nan=True), (
                 n, np.abs(ref - out).max())
             corrected += k

@@ -75,6 +75,18 @@ def test_without_the_filter_a_crowded_ring_collides_and_fails_there():
     assert failed and all(r.collisions > 0 and r.min_separation < 0.3 for r in failed)
 
 
+def test_the_filter_keeps_the_separation_it_is_set_to():
+    """swarmcap keeps 0.55 m between any two vehicles (PX4's goal: no pair under 0.5 m);
+    with the filter as `paper` has it (2 r_s, the target assumed to keep its velocity),
+    16 UAVs converging on the ring come closer."""
+    plain_filter = {"safety": {"separation": 0.0, "obstacle_accel": 0.0}}
+    kept = [run_episode(variant_params("swarmcap"), 16, s) for s in range(6)]
+    plain = [run_episode(variant_params("swarmcap", plain_filter), 16, s) for s in range(6)]
+    assert all(r.success for r in kept + plain)
+    closest, closest_plain = (min(r.min_separation for r in x) for x in (kept, plain))
+    assert closest >= 0.5 and closest_plain < 0.5, (closest, closest_plain)
+
+
 def test_timeout_is_reported():
     r = run_episode(variant_params("swarmcap"), 4, 1, SimOptions(timeout=1.0))
     assert not r.success and r.fail_reason == "timeout" and abs(r.duration - 1.0) < 0.05

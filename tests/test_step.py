@@ -166,9 +166,12 @@ def test_the_delay_compensated_step_flies_a_delayed_vehicle_without_ringing():
         return float(np.sqrt(((d - d.mean(0)) ** 2).mean(0)).max())
 
     assert fly(MissionParams()) < 0.03
+    # (Without the filter's allowance for the target braking toward a UAV closing on it:
+    # that allowance brakes every inward swing and damps the ringing, to 0.006 m.)
     assert fly(MissionParams.for_method("swarmcap", predict=False, bias_tau=0.0,
                                         pipeline={"tube": "paper", "k3": 2.0,
-                                                  "k_vel": 1.5, "deficit_ff": False})) > 0.1
+                                                  "k_vel": 1.5, "deficit_ff": False},
+                                        safety={"obstacle_accel": 0.0})) > 0.1
 
 
 def test_new_vehicle_model_restarts_the_predictor():
@@ -236,8 +239,8 @@ def test_the_filter_plans_for_the_hold_a_late_tick_showed():
     from mission.step import HOLD_MEMORY, filter_hold
 
     p = MissionParams()
-    pos = np.array([[0.0, -1.0, 3.0], [0.0, 1.0, 3.0]])
-    vel = np.array([[0.0, 2.0, 0.0], [0.0, -2.0, 0.0]])  # closing at 4 m/s, 2 m apart
+    pos = np.array([[0.0, -1.2, 3.0], [0.0, 1.2, 3.0]])
+    vel = np.array([[0.0, 2.0, 0.0], [0.0, -2.0, 0.0]])  # closing at 4 m/s, 2.4 m apart
     tpos, tvel = np.array([6.0, 0.0, 3.0]), np.zeros(3)
 
     def closing(times):
@@ -271,7 +274,7 @@ def test_late_telemetry_widens_the_separation_the_filter_keeps():
     predict meanwhile: the filter keeps a_max late^2 more between every pair, so a
     closing pair is braked harder; telemetry on time keeps the plain margin."""
     p = MissionParams()
-    pos = np.array([[0.0, -0.5, 3.0], [0.0, 0.5, 3.0]])  # 1 m apart, closing at 1 m/s
+    pos = np.array([[0.0, -0.6, 3.0], [0.0, 0.6, 3.0]])  # 1.2 m apart, closing at 1 m/s
     vel = np.array([[0.0, 0.5, 0.0], [0.0, -0.5, 0.0]])
     tpos, tvel = np.array([6.0, 0.0, 3.0]), np.zeros(3)
 
