@@ -439,7 +439,8 @@ def separation_filter(pos, vel, cmd, active, r_min, a_max, v_max, tau, out, dt=D
 
 
 @njit(cache=True)
-def constraint_violations(pos, vel, out, active, r_min, a_max, tau, tol, dt=DT, margin=MARGIN):
+def constraint_violations(pos, vel, out, active, r_min, a_max, tau, tol, dt=DT, margin=MARGIN,
+                          surge=0.0):
     """Number of pairs whose filtered commands still miss the required opening
     acceleration by more than tol (m/s^2): 0 after a fully resolved filter call."""
     n = pos.shape[0]
@@ -468,6 +469,9 @@ def constraint_violations(pos, vel, out, active, r_min, a_max, tau, tol, dt=DT, 
             s = -(nx * (vel[i, 0] - vel[j, 0]) + ny * (vel[i, 1] - vel[j, 1])
                   + nz * (vel[i, 2] - vel[j, 2]))
             na = (1 if active[i] else 0) + (1 if active[j] else 0)
+            if na == 1:
+                s += _surge(nx, ny, nz, vel[:, 0], vel[:, 1], vel[:, 2], i, j, active[i], s,
+                            surge)
             areq = required_opening_accel(d, s, keep, BRAKE_SHARE * a_max * na, tau, dt)
             have = (nx * (acc[i, 0] - acc[j, 0]) + ny * (acc[i, 1] - acc[j, 1])
                     + nz * (acc[i, 2] - acc[j, 2]))

@@ -408,15 +408,21 @@ def test_a_vehicle_closing_on_an_obstacle_allows_for_it_braking():
     vehicle by that much before the vehicle's command acts. A vehicle gaining on it is
     braked earlier; one keeping its place while the obstacle comes at it, or following
     it at its speed, is filtered as without the allowance."""
-    from mission.safety import DT, MARGIN, separation_filter
+    from mission.safety import DT, MARGIN, constraint_violations, separation_filter
 
     def run(vel_uav, vel_obstacle, surge, d=1.6):
         pos = np.array([[0.0, 0.0, 3.0], [d, 0.0, 3.0]])
         vel = np.array([vel_uav, vel_obstacle], dtype=float)
         cmd = vel.copy()
         out = np.empty_like(cmd)
-        k = separation_filter(pos, vel, cmd, np.array([True, False]), 0.55, 4.5, 5.0, 0.75,
-                              out, DT, MARGIN, surge)
+        active = np.array([True, False])
+        k = separation_filter(pos, vel, cmd, active, 0.55, 4.5, 5.0, 0.75, out, DT, MARGIN,
+                              surge)
+        assert constraint_violations(pos, vel, out, active, 0.55, 4.5, 0.75, 1e-6, DT,
+                                     MARGIN, surge) == 0
+        if k:  # the unfiltered command misses the requirement the surge adds
+            assert constraint_violations(pos, vel, cmd, active, 0.55, 4.5, 0.75, 1e-6, DT,
+                                         MARGIN, surge) == 1
         return out[0, 0], k
 
     # Gaining on it at 1 m/s (3 against 2), 1.6 m apart: left alone without the surge.
