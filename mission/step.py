@@ -57,7 +57,15 @@ from mission.predict import (
     velocity_bias,
 )
 from mission.safety import MARGIN, separation_filter
-from mission.vehicle import P_ATT_P, P_DELAY_H, P_DRAG_H, P_DRAG_V, P_GAIN, P_KP_H, P_KP_V
+from mission.vehicle import (
+    P_DELAY_H,
+    P_DRAG_H,
+    P_DRAG_V,
+    P_GAIN,
+    P_KP_H,
+    P_KP_V,
+    dead_time_h,
+)
 
 SOLVER_RICCATI = 0
 ASSIGN_GREEDY = 0
@@ -388,7 +396,7 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
             worst = max(worst, late[n])
         margin = MARGIN + kp.a_max * worst * worst
         # The target may brake or turn toward a UAV within the UAV's dead time.
-        surge = kp.obstacle_accel * (vp[P_DELAY_H] + 1.0 / vp[P_ATT_P])
+        surge = kp.obstacle_accel * dead_time_h(vp)
         info[I_FILTERED] = separation_filter(allp, allv, allc, alla, keep_apart(kp), kp.a_max,
                                              kp.v_max, kp.tau, filtered, held, margin, surge)
         for i in range(n):

@@ -167,11 +167,17 @@ class VehicleParams(Settings):
 
     @property
     def dead_time(self) -> float:
-        """Effective horizontal dead time (s): delay_h + 1 / att_p."""
-        return self.delay_h + 1.0 / self.att_p
+        """Effective horizontal dead time (s): delay_h + 1 / att_p (`dead_time_h`)."""
+        return float(dead_time_h(self.packed()))
 
 
 # ---------------------------------------------------------------------------- kernels
+
+
+@njit(cache=True)
+def dead_time_h(p):
+    """Effective horizontal dead time (s) of packed parameters p: delay_h + 1 / att_p."""
+    return p[P_DELAY_H] + 1.0 / p[P_ATT_P]
 
 
 @njit(cache=True)
