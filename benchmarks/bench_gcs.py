@@ -12,6 +12,9 @@ time and this process's CPU (the goals: 4 + 1 p99 jitter < 3 ms, no overruns, ag
 that fails, or leaves a vehicle off the ground, is reported and the exit code is 1.
 `--flights K`: K flights per N, a row each, with the closest pair (2 r_s = 0.3 m), for
 issue 15's 32 + 1 (on 2 cores: 7 of 8 captured, closest under 0.3 m in 2 of 8).
+`--latency S --loss P`: every vehicle's link delays each datagram S s and drops it with
+probability P, each way (sitl.faults.Faults: telemetry older than the ground station can
+tell, commands late), as `swarmcap sitl --latency --loss` does.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from gcs.cli.run import FlyOptions, fly, sim_layout
 
 
 @contextlib.contextmanager
-def swarm_process(n: int):
+def swarm_process(n: int, faults=None):
     """N + 1 simulated vehicles in a process of their own (sitl.swarm.SwarmProcess, as
     `swarmcap sim` runs a large swarm) on free loopback ports; yields the ground
     station's configuration for them."""
@@ -37,7 +40,8 @@ def swarm_process(n: int):
 
     from sitl.swarm import SwarmProcess
 
-    cfg, specs = sim_layout(n, ports=free_udp_ports(n + 1))
+    kw = {"faults": faults} if faults is not None else {}
+    cfg, specs = sim_layout(n, ports=free_udp_ports(n + 1), **kw)
     with SwarmProcess(specs):
         yield cfg
 
@@ -48,7 +52,12 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--quick", action="store_true", help="4 + 1 vehicles, 5 s of mission")
     ap.add_argument("--flights", type=int, default=1, help="flights per N (default 1)")
+    ap.add_argument("--latency", type=float, default=0.0, help="s added to every datagram")
+    ap.add_argument("--loss", type=float, default=0.0, help="datagram loss probability")
     a = ap.parse_args()
+    from sitl.faults import Faults
+
+    faults = Faults(latency=a.latency, loss=a.loss) if a.latency or a.loss else None
     if a.quick:
         a.n, a.duration = [4], 5.0
     bad = 0
@@ -56,7 +65,7 @@ def main() -> int:
           f"{'age p99 ms':>10} {'step p99 ms':>11} {'GCS CPU %':>9} {'captured':>8} "
           f"{'closest m':>9}")
     for n in [n for n in a.n for _ in range(a.flights)]:
-        with swarm_process(n) as cfg:
+        with swarm_process(n, faults) as cfg:
             cpu0, wall0 = time.process_time(), time.monotonic()
             s = asyncio.run(fly(cfg, FlyOptions(duration=a.duration), log=None))
             cpu = 100 * (time.process_time() - cpu0) / (time.monotonic() - wall0)

@@ -369,6 +369,39 @@ def test_px4_taking_a_vehicle_out_of_offboard_is_an_event_with_its_reason():
         asyncio.run(go(swarm))
 
 
+def test_a_slow_link_is_measured_and_the_mission_predicts_over_it():
+    """MAVSDK's samples carry no time of their own, so a link 0.1 s slow each way looks
+    like fresh telemetry; its TIMESYNC round trip (0.2 s) shows it, and the mission
+    predicts that vehicle's state over its age plus the round trip (the tick's
+    telemetry_age, what the recording keeps as link_rtt). The other links stay fast."""
+    cfg, specs = sim_layout(1, ports=free_udp_ports(2))
+
+    async def go(swarm):
+        instances, links, flight, watch = await airborne(cfg)
+        try:
+            await flight.fly(2.5)
+            assert all(v.link_delay < 0.05 for v in links.values()), [
+                v.link_delay for v in links.values()]
+            assert watch.last.telemetry_age < 0.1
+            swarm.vehicle(links["c1"].cfg.system_id).set_faults(latency=0.1)
+            await flight.fly(6.0)  # PINGS_KEPT round trips, one a second
+            assert 0.18 < links["c1"].link_delay < 0.3, links["c1"].link_delay
+            assert links["target"].link_delay < 0.05
+            r = watch.last
+            c1 = r.vehicles[0]
+            assert c1.age < 0.1 < 0.18 < c1.link_delay  # its callbacks look fresh
+            assert r.telemetry_age >= c1.age + c1.link_delay - 1e-9
+            await flight.land_all()
+            await flight.safe_ending()
+            assert {o.state for o in flight.outcomes} == {"landed"}, flight.outcomes
+        finally:
+            flight.close()
+            await close_all(instances, links)
+
+    with SimSwarm(specs) as swarm:
+        asyncio.run(go(swarm))
+
+
 def test_a_large_swarm_is_spread_over_mavsdk_instances_keeping_shared_ports_together():
     from gcs.flight.link import PER_INSTANCE, instance_groups
 

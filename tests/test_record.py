@@ -58,6 +58,8 @@ def test_recording_reads_back_what_the_flight_did(recorded_flight):
     assert [v["name"] for v in rec.config["vehicles"]] == ["c1", "c2", "c3", "target"]
     assert rec.meta["command"] == "pytest"
     assert (rec.lateness_ms < 30).mean() > 0.99
+    # every link's TIMESYNC round trip, measured and kept (loopback: well under 50 ms)
+    assert ((rec.link_rtt[-1] > 0) & (rec.link_rtt[-1] < 0.05)).all(), rec.link_rtt[-1]
 
 
 def test_foxglove_topics_follow_their_schemas(recorded_flight):

@@ -44,8 +44,9 @@ class LinkTarget:
         return p, self.link.velocity, ok
 
     def age(self, now: float) -> float:
-        """Seconds since the estimate's measurement."""
-        return self.link.age(now)
+        """Seconds since the estimate's measurement, its way over the link included (half
+        the round trip)."""
+        return self.link.age(now) + 0.5 * self.link.link_delay
 
 
 class Control:
@@ -114,7 +115,11 @@ class Control:
         # flickers when its callback thread falls behind on a busy machine.
         active = np.array([self.in_mission(s.name) and s.age <= self.cfg.flight.link_timeout
                            and bool(np.isfinite(s.position).all()) for s in samples], bool)
-        oldest = max((s.age for s, a in zip(samples, active, strict=True) if a), default=0.0)
+        # What the mission predicts over: a sample's age since its callback, and the link's
+        # round trip (the sample's way here, the command's way there).
+        ages = np.array([s.age + s.link_delay for s in samples]
+                        + [self.target_source.age(now)])
+        oldest = max((x for x, a in zip(ages, active, strict=False) if a), default=0.0)
         pos = np.where(active[:, None], pos, np.nan_to_num(pos))
         vel = np.where(active[:, None], vel, 0.0)
         tpos, tvel, known = self.target_source.estimate(now)
@@ -123,12 +128,11 @@ class Control:
             prev = self._prev.target_position if self._prev is not None else np.zeros(3)
             tpos, tvel, known = np.array(prev), np.zeros(3), False
         tsample = self.target_link.sample(now)
-        oldest = max(oldest, tsample.age if known else 0.0)
+        oldest = max(oldest, ages[n] if known else 0.0)
         self._note_links(samples, active, known, tsample, now, emit)
 
-        # each measurement's age: the predictor looks that much further ahead
-        ages = np.array([s.age for s in samples]
-                        + [self.target_source.age(now) if known else 0.0])
+        if not known:
+            ages[n] = 0.0
         out = self.mission.step(t, pos, vel, tpos, tvel, active=active, target_known=known,
                                 ages=ages)
         commands = np.full((n, 3), np.nan)

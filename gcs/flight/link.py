@@ -18,6 +18,11 @@ synchronous side is the owner and the asyncio side is built on it, not the rever
   ground station or its shutdown. MAVSDK gives a command up itself after 2 s (four sends
   0.5 s apart). A refusal raises `CommandError` with PX4's last status texts, which carry
   its reason (the MAVLink acknowledgement carries none).
+- The link's round trip is measured every PING_EVERY s with MAVLink TIMESYNC (sent and
+  read through MavlinkDirect; PX4 answers a request, tc1 = 0, at once): MAVSDK's samples
+  carry no time of their own, so a sample's age counts from its callback, and a slow link
+  or a callback thread running late would make telemetry older, and commands later, than
+  the ground station could otherwise tell.
 - Parameters (blocking calls, up to 3 s each) run on the default executor; `close_all`
   waits for calls still in flight before destroying MAVSDK (destroying it under a blocking
   call leaves that thread stuck for ever).
@@ -31,6 +36,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import json
 import math
 import time
 from collections.abc import Callable
@@ -40,6 +46,7 @@ import numpy as np
 from mavsdk.asyncio import System as AsyncSystem
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.plugins.action import Action, ActionResult
+from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkDirectError, MavlinkMessage
 from mavsdk.plugins.offboard import Offboard, OffboardResult, VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode, LandedState, StatusTextType, Telemetry
 
@@ -51,6 +58,9 @@ __all__ = ["CommandError", "LinkError", "VehicleLink", "close_all", "connect",
            "connect_isolated"]
 
 STATUS_KEPT = 8  # status texts kept per vehicle
+PING_EVERY = 1.0  # s between TIMESYNC round trips
+PINGS_KEPT = 5  # the link delay is the median of the last round trips
+PING_FORGET = 5.0  # s after which an unanswered request is dropped
 _OK = (ActionResult.SUCCESS, OffboardResult.SUCCESS)
 
 
@@ -96,6 +106,10 @@ class VehicleLink:
         self._action = Action(system)
         self._param = ParamAsync(AsyncSystem(system))
         self._pending: set[asyncio.Future] = set()
+        self._direct = MavlinkDirect(system)
+        self._pings: dict[int, None] = {}  # ts1 (monotonic ns) of the requests in flight
+        self._rtts: collections.deque[float] = collections.deque(maxlen=PINGS_KEPT)
+        self._t_ping = -math.inf
         self._subscribe()
 
     def _subscribe(self) -> None:
@@ -134,7 +148,14 @@ class VehicleLink:
                 self.origin = self._georef.to_enu(h.latitude_deg, h.longitude_deg,
                                                   h.absolute_altitude_m)
 
+        def timesync(m, _):
+            f = json.loads(m.fields_json)
+            ts1 = int(f.get("ts1", 0))
+            if f.get("tc1", 0) != 0 and self._pings.pop(ts1, 0) is None:
+                self._rtts.append((time.monotonic_ns() - ts1) * 1e-9)
+
         t.subscribe_position_velocity_ned(pv)
+        self._direct.subscribe_message("TIMESYNC", timesync)
         t.subscribe_armed(armed)
         t.subscribe_flight_mode(mode)
         t.subscribe_battery(battery)
@@ -181,14 +202,39 @@ class VehicleLink:
     def connected(self) -> bool:
         return bool(self.system.is_connected())
 
+    @property
+    def link_delay(self) -> float:
+        """s, the link's round trip (median of the last PINGS_KEPT; 0 before the first)."""
+        r = sorted(self._rtts)
+        return r[len(r) // 2] if r else 0.0
+
+    def ping(self, now: float) -> None:
+        """Send a TIMESYNC request if PING_EVERY s have passed (non-blocking)."""
+        if now - self._t_ping < PING_EVERY:
+            return
+        self._t_ping = now
+        ts1 = time.monotonic_ns()
+        old = ts1 - int(PING_FORGET * 1e9)
+        for k in list(self._pings):  # list(): the callback thread pops from it
+            if k < old:
+                self._pings.pop(k, None)
+        self._pings[ts1] = None
+        sid = self.cfg.system_id or self.system.get_system_id()
+        try:
+            self._direct.send_message(MavlinkMessage("TIMESYNC", 0, 0, sid, 1, json.dumps(
+                {"tc1": 0, "ts1": ts1, "target_system": sid, "target_component": 1})))
+        except MavlinkDirectError:
+            self._pings.pop(ts1, None)
+
     def sample(self, now: float) -> VehicleSample:
-        """The latest telemetry as one tick reads it."""
+        """The latest telemetry as one tick reads it (and a round trip sent when due)."""
+        self.ping(now)
         return VehicleSample(
             name=self.name, position=self.position, velocity=self.velocity,
             attitude=self.attitude, position_ned=self.pos_ned, velocity_ned=self.vel_ned,
             origin=self.origin, armed=self.armed, mode=self.flight_mode.name,
             battery=self.battery, connected=self.connected(), age=self.age(now),
-            local_ok=self.local_ok, in_air=self.in_air)
+            local_ok=self.local_ok, in_air=self.in_air, link_delay=self.link_delay)
 
     def reasons(self, since: float = -math.inf, least: str = "WARNING") -> list[str]:
         """PX4's status texts since `since` (monotonic) of severity `least` or worse."""
@@ -300,7 +346,7 @@ class VehicleLink:
             await asyncio.wait(set(self._pending), timeout=timeout)
 
     def close(self) -> None:
-        for p in (self._tel, self._offboard, self._action):
+        for p in (self._tel, self._offboard, self._action, self._direct):
             p.destroy()
 
 

@@ -120,6 +120,7 @@ class ObservedTarget:
     a VehicleLink (its sample, position, velocity, age), from the target filter."""
 
     name: str
+    link_delay = 0.0  # s: no link, no round trip (the mocap's latency is in its age)
 
     def __init__(self, fusion, cfg: VehicleConfig) -> None:
         self.fusion = fusion

@@ -46,6 +46,7 @@ class VehicleSample:
     age: float  # s since its last position sample (inf: none yet)
     local_ok: bool
     in_air: bool
+    link_delay: float = 0.0  # s, the link's measured round trip (0: not measured)
 
 
 @dataclass(frozen=True)

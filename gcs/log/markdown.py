@@ -84,6 +84,8 @@ def markdown(rec: Recording, m: dict, images: list[tuple[str, str]]) -> str:
          f"{fmt(lo['jitter_ms']['max'])} ms"),
         ("telemetry age p50 / p99", f"{fmt(lo['telemetry_age_ms']['p50'], '', 1)} / "
          f"{fmt(lo['telemetry_age_ms']['p99'], '', 1)} ms"),
+        ("link round trip p50 / max", f"{fmt(lo['link_rtt_ms']['p50'], '', 1)} / "
+         f"{fmt(lo['link_rtt_ms']['max'], '', 1)} ms"),
         ("overruns", str(lo["overruns"])),
         ("ticks, duration", f"{m['ticks']}, {m['duration_s']:.1f} s "
          f"(t = {fmt(m['t_start_s'])} ... {fmt(m['t_end_s'])} s; period {lo['period_ms']:g} ms)"),

@@ -100,6 +100,10 @@ def _pct(x: np.ndarray, q: float) -> float:
     return float(np.percentile(x, q)) if len(x) else math.nan
 
 
+def _finite(x: np.ndarray | None) -> np.ndarray:
+    return np.zeros(0) if x is None else x[np.isfinite(x)]
+
+
 def _stats(x: np.ndarray) -> dict[str, float]:
     return {"p50": _pct(x, 50), "p99": _pct(x, 99), "max": _pct(x, 100)}
 
@@ -206,6 +210,7 @@ def flight_metrics(rec: Recording) -> dict:
             "period_ms": rec.dt * 1e3,
             "lateness_ms": _stats(rec.lateness_ms), "compute_ms": _stats(rec.compute_ms),
             "jitter_ms": _stats(jitter), "telemetry_age_ms": _stats(rec.telemetry_age_ms),
+            "link_rtt_ms": _stats(_finite(rec.link_rtt) * 1e3),
             "overruns": int(rec.overruns),
         },
         "game_converged_share": float(rec.converged[act].mean()) if act.any() else math.nan,

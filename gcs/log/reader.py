@@ -74,6 +74,8 @@ class Recording:
     mocap: list[dict] = field(default_factory=list)
     truncated: bool = False
     problem: str = ""  # what stopped the reading, when truncated
+    link_rtt: np.ndarray | None = None  # (K, V) s, each link's measured round trip (NaN:
+    # not recorded; recordings before TIMESYNC round trips)
 
     @property
     def names(self) -> list[str]:
@@ -261,6 +263,8 @@ def _assemble(path, meta, conf, captures, target, rows, events, event_wall, moca
         battery=np.array([[_num(x["battery"]) for x in r] for r in raw], float).reshape(k, v),
         connected=np.array([[x["connected"] for x in r] for r in raw], bool).reshape(k, v),
         link_age=np.array([[_num(x["link_age"]) for x in r] for r in raw],
+                          float).reshape(k, v),
+        link_rtt=np.array([[_num(x.get("link_rtt")) for x in r] for r in raw],
                           float).reshape(k, v),
         centre=np.array([_xyz(m["centre"]) for m in mi], float).reshape(k, 3),
         ring_angle=np.array([_num(m["ring_angle"]) for m in mi], float),

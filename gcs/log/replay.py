@@ -72,7 +72,8 @@ class Replay:
             velocity_ned=np.full(3, np.nan), origin=np.zeros(3), armed=bool(r.armed[i, j]),
             mode=r.flight_mode[i][j], battery=float(r.battery[i, j]),
             connected=bool(r.connected[i, j]), age=float(r.link_age[i, j]), local_ok=True,
-            in_air=False) for j, name in enumerate(r.names))
+            in_air=False, link_delay=float(np.nan_to_num(r.link_rtt[i, j]))
+            if r.link_rtt is not None else 0.0) for j, name in enumerate(r.names))
         out = StepOutput(
             commands=np.nan_to_num(r.command[i, :n]), phase=r.phase[i], assigned=r.assigned[i],
             centre=r.centre[i], predicted=r.predicted[i], converged=r.converged[i],

@@ -54,7 +54,8 @@ SCHEMAS = {
         commanded=_B, command=_XYZ, phase={"type": ["string", "null"]}, phase_code=_I,
         assigned=_I, active=_B, predicted=_XYZ, game_converged=_B, game_iterations=_I,
         raw=_num(position_ned=_XYZ, velocity_ned=_XYZ, origin=_XYZ, armed=_B, flight_mode=_S,
-                 battery=_N, connected=_B, link_age=_N, local_position_ok=_B, in_air=_B)),
+                 battery=_N, connected=_B, link_age=_N, link_rtt=_N, local_position_ok=_B,
+                 in_air=_B)),
     "swarmcap.Loop": _num(k=_I, t=_N, lateness_ms=_N, compute_ms=_N, telemetry_age_ms=_N,
                           overruns=_I),
     "swarmcap.MocapFrame": _num(
