@@ -427,9 +427,11 @@ def test_gusts_seeded_and_noise_form_agree():
 # ------------------------------------------------------------ swarmcap fit (the tool)
 
 
-def _flight_record(params, seconds=40.0, dt=DT, age=0.015, seed=0):
+def _flight_record(params, seconds=40.0, dt=DT, age=0.015, seed=0, link=0.0):
     """What a recording holds of one vehicle flown by `params`: every tick's command and
-    the telemetry the tick used (`age` old), as gcs.log.reader.Recording arrays."""
+    the telemetry the tick used (`age` old), as gcs.log.reader.Recording arrays; over a
+    link `link` s slow each way (commands arrive that late, telemetry is that much older
+    than its age shows; link_rtt holds the round trip, as a flight measures it)."""
     from types import SimpleNamespace
 
     rng = np.random.default_rng(seed)
@@ -445,15 +447,18 @@ def _flight_record(params, seconds=40.0, dt=DT, age=0.015, seed=0):
     for i in range(k):
         if i % 20 == 0:
             c = np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-1, 1)])
-        # the telemetry of this tick: the state `age` s ago
-        vel[i, 0] = [np.interp(t[i] - age, hist_t, np.asarray(hist_v)[:, a]) for a in range(3)]
+        # the telemetry of this tick: the state `age` (+ the link) s ago
+        vel[i, 0] = [np.interp(t[i] - age - link, hist_t, np.asarray(hist_v)[:, a])
+                     for a in range(3)]
         cmd[i, 0] = c
         for _ in range(int(round(dt / fine))):
-            m.step(c, fine)
+            sent = int(np.floor((hist_t[-1] - link) / dt + 1e-9))  # the tick whose command
+            m.step(cmd[sent, 0] if sent >= 0 else np.zeros(3), fine)  # has arrived
             hist_t.append(hist_t[-1] + fine)
             hist_v.append(m.vel[0].copy())
     return SimpleNamespace(names=["c1"], captures=["c1"], dt=dt, t=t, command=cmd,
                            velocity=vel, link_age=np.full((k, 1), age - 0.005),
+                           link_rtt=np.full((k, 1), 2 * link) if link else None,
                            flight_mode=[["OFFBOARD"]] * k, armed=np.ones((k, 1), bool))
 
 
@@ -478,6 +483,22 @@ def test_swarmcap_fit_recovers_a_vehicle_from_its_recording(tmp_path):
     fewer = recording_windows(rec, warm=2.0)
     assert 0 < len(fewer) < len(wins)
     assert all(not (300 * DT - 1.0 < w.t_out[-1] and w.t_out[0] < 700 * DT) for w in fewer)
+
+
+def test_swarmcap_fit_takes_the_measured_link_out_of_the_vehicle():
+    """A flight over a link 0.06 s slow each way: with its round trip recorded
+    (link_rtt, what a flight measures with TIMESYNC) the fit finds the vehicle's own dead
+    time; without it the link's 0.12 s is folded into the vehicle (and the ground
+    station, which adds the round trip it measures to every age, would count it twice)."""
+    from gcs.analysis.fit import recording_windows
+
+    truth = replace(VehicleParams(), delay_h=0.08)
+    rec = _flight_record(truth, seconds=30.0, link=0.06)
+    got, _ = fit(recording_windows(rec, warm=2.0), VehicleParams(), stride=2)
+    assert got.dead_time == pytest.approx(truth.dead_time, abs=0.02)
+    rec.link_rtt = None
+    folded, _ = fit(recording_windows(rec, warm=2.0), VehicleParams(), stride=2)
+    assert folded.dead_time == pytest.approx(truth.dead_time + 0.12, abs=0.03)
 
 
 def test_swarmcap_fit_report_names_every_axis():

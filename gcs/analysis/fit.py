@@ -13,7 +13,11 @@ model and of the fitted one, and the parameters before and after.
 
 Timing: the command of tick k is taken as sent at the tick's mission time; the telemetry
 it used is the vehicle's state `link_age` + LATENCY earlier (LATENCY: PX4's publication
-to the ground station's receive, ~5 ms on PX4 SITL).
+to the ground station's receive, ~5 ms on PX4 SITL). Where the recording has the link's
+measured round trip (`link_rtt`, TIMESYNC), each way takes half of it: the command
+reaches the vehicle that much after the tick, the telemetry left it that much (at least
+LATENCY) before it arrived. So the model fitted is the vehicle's, not the vehicle and its
+link: the ground station adds the round trip it measures in flight on top of the model.
 """
 
 from __future__ import annotations
@@ -52,14 +56,16 @@ def _vehicle_series(rec: Recording, j: int, latency: float):
     mode = np.array([fm[j] == OFFBOARD if j < len(fm) else True for fm in rec.flight_mode],
                     dtype=bool)
     flying = has & mode & rec.armed[:, j].astype(bool)
-    tm = rec.t - rec.link_age[:, j] - latency
+    half = np.zeros(len(rec.t)) if rec.link_rtt is None else np.nan_to_num(
+        0.5 * rec.link_rtt[:, j])  # s each way (0: not measured)
+    tm = rec.t - rec.link_age[:, j] - np.maximum(latency, half)
     v = rec.velocity[:, j]
     ok = np.all(np.isfinite(v), axis=1) & np.isfinite(tm)
     tm, v = tm[ok], v[ok]
     keep = np.concatenate([[True], np.any(np.diff(v, axis=0) != 0, axis=1)]) if len(v) else ok[:0]
     tm, v = tm[keep], v[keep]
     order = np.argsort(tm, kind="stable")
-    return rec.t[has], c[has], tm[order], v[order], rec.t[flying]
+    return (rec.t + half)[has], c[has], tm[order], v[order], rec.t[flying]
 
 
 def recording_windows(rec: Recording, window: float = 3.0, hop: float = 1.5,
