@@ -122,3 +122,20 @@ def test_eval_flies_a_fitted_vehicle_file(tmp_path, capsys):
     out = _json(capsys, "--episodes", "2", "--workers", "1", "--vehicle", str(f))
     assert out["methods"]["swarmcap"]["episodes"] == 2
     assert out["methods"]["swarmcap"]["target_speed_mean_mps"] > 0
+
+
+def test_ekf_wander_puts_px4s_estimator_error_in_the_loop(capsys):
+    """--ekf-wander: each vehicle's velocity estimate wanders as PX4 SIH's EKF2 did, PX4
+    flies on it and the mission sees it: the ring held around the game target wobbles
+    more than on exact estimates (measured 0.08 against 0.02 m)."""
+    from gcs.cli import build_parser
+    from gcs.cli.analysis import _plan
+    from mission.sim import EKF_WANDER_STD
+
+    args = build_parser().parse_args(["eval", "--ekf-wander"])
+    assert _plan(args).options.ekf_std == EKF_WANDER_STD
+    base = ["--episodes", "4", "--workers", "1", "--hold", "10", "--seed", "3"]
+    exact = _json(capsys, *base)["methods"]["swarmcap"]
+    wander = _json(capsys, *base, "--ekf-wander")["methods"]["swarmcap"]
+    assert exact["success_rate"] == wander["success_rate"] == 1.0
+    assert wander["ring_wobble_rms_m"] > 2 * exact["ring_wobble_rms_m"], (exact, wander)

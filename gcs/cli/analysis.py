@@ -43,6 +43,10 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
                    help="position noise std of every fix, m: the mission then sees a Kalman "
                         "filter's estimates, as with motion capture")
     p.add_argument("--gust", type=float, default=0.0, help="wind gust std, m/s")
+    p.add_argument("--ekf-wander", action="store_true",
+                   help="every vehicle's velocity estimate wanders as PX4 SIH's EKF2 did "
+                        "(sysid flight: 0.27 / 0.135 / 0.16 m/s east / north / up, 3-4 s "
+                        "correlation); PX4 regulates it and the mission sees it")
     p.add_argument("--robustness", action="store_true",
                    help="the robustness table of one method: targets game, flee, straight, "
                         "random x vehicles fitted, lag x1.5, delay +60 ms, gain x0.8 x N")
@@ -106,6 +110,10 @@ def _plan(args: argparse.Namespace) -> Plan:
         variant_params(m, overrides)  # validates, naming the field
     opts = SimOptions(timeout=args.timeout, noise_std=args.noise, gust_std=args.gust,
                       hold=args.hold or 0.0, wobble_window=max(args.hold or 30.0, 1.0))
+    if args.ekf_wander:
+        from mission.sim import EKF_WANDER_STD
+
+        opts = dataclasses.replace(opts, ekf_std=EKF_WANDER_STD)
     if vehicle is not None:
         opts = dataclasses.replace(opts, vehicle=vehicle)
     if args.robustness:
