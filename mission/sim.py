@@ -39,6 +39,7 @@ from mission.params import MissionParams
 from mission.step import new_outputs, new_state, step_kernel
 from mission.tracking import cv_filter_step
 from mission.vehicle import (
+    EKF_WANDER_TAU,
     N_STATE,
     P_A_H_MAX,
     P_V_H_MAX,
@@ -57,11 +58,6 @@ FAIL_NAMES = ("", "timeout", "collision", "geofence")
  M_T_END, M_FILTERED, M_GAME_ITERS, M_WOBBLE, M_HOLD_FILTERED, M_HOLD_MIN_SEP,
  M_TSPEED_MEAN, M_TSPEED_MAX) = range(15)
 N_METRICS = 15
-
-# PX4 SIH's EKF2 velocity error (sysid flight: EKF minus SIH truth, east / north / up),
-# for SimOptions(ekf_std=EKF_WANDER_STD, ekf_tau=EKF_WANDER_TAU).
-EKF_WANDER_STD = (0.27, 0.135, 0.16)  # m/s
-EKF_WANDER_TAU = (3.0, 3.6, 4.4)  # s
 
 
 @dataclass(frozen=True)

@@ -76,6 +76,8 @@ from numba import njit
 from mission.declare import Settings, setting
 
 __all__ = [
+    "EKF_WANDER_STD",
+    "EKF_WANDER_TAU",
     "N_STATE",
     "VehicleModel",
     "VehicleParams",
@@ -87,6 +89,12 @@ __all__ = [
 ]
 
 G = 9.80665
+# PX4 SIH's EKF2 velocity error (sysid flight: EKF minus SIH truth, east / north / up): an
+# Ornstein-Uhlenbeck error PX4 regulates (so flies) and reports, while the position stays
+# true (EKF2 follows GNSS). The embedded simulator's SimOptions.ekf_std and the simulated
+# vehicles' ekf_wander fly it.
+EKF_WANDER_STD = (0.27, 0.135, 0.16)  # m/s
+EKF_WANDER_TAU = (3.0, 3.6, 4.4)  # s
 
 # Packed parameter layout (VehicleParams.packed()), read by the njit kernels.
 (P_KP_H, P_KI_H, P_KD_H, P_DRAG_H, P_ATT_P, P_ATT_TAU, P_DELAY_H, P_A_H_MAX,

@@ -41,7 +41,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from mission.frames import GRAVITY, enu_to_ned, wrap_pi
-from mission.vehicle import VehicleModel, VehicleParams
+from mission.vehicle import EKF_WANDER_STD, EKF_WANDER_TAU, VehicleModel, VehicleParams
 from sitl.estimator import VisionEstimator, rotate_up, vision_mode
 from sitl.failsafe import (
     DISARM,
@@ -89,7 +89,8 @@ class Autopilot:
 
     def __init__(self, spawn, params: ParamStore | None = None,
                  model: VehicleParams | None = None, yaw: float = 0.0,
-                 boot_time: float = 1.0, alt_bias: float = 0.0) -> None:
+                 boot_time: float = 1.0, alt_bias: float = 0.0, ekf_wander: bool = False,
+                 seed: int | None = None) -> None:
         spawn = np.asarray(spawn, dtype=np.float64)
         if spawn.shape != (3,) or not np.all(np.isfinite(spawn)):
             raise ValueError(f"spawn = {spawn!r}: must be 3 finite numbers (world ENU, m)")
@@ -110,6 +111,12 @@ class Autopilot:
         self.after_disarm = Mode.HOLD  # the user mode PX4 returns to on disarming
         self.failsafe: Mode | str | None = None
         self.alt_bias = float(alt_bias)  # m: the height estimate's error (barometer)
+        # With GPS, the velocity estimate's error (world ENU, m/s): an Ornstein-Uhlenbeck
+        # process as PX4 SIH's EKF2 showed (ekf_wander), else zero.
+        self._wander = np.asarray(EKF_WANDER_STD, float) if ekf_wander else None
+        self._rng = np.random.default_rng(seed)
+        self.velocity_error = (self._wander * self._rng.standard_normal(3)
+                               if self._wander is not None else np.zeros(3))
         self.home = self.spawn + (0.0, 0.0, self.alt_bias)  # in the estimate's frame
         self.max_height = math.inf  # m above the ground it can climb to (fault: weak)
         self._gf_warned = False
@@ -165,7 +172,10 @@ class Autopilot:
 
     @property
     def nav_velocity(self) -> np.ndarray:
-        """The estimated world ENU velocity: the true one, seen with the estimated heading."""
+        """The estimated world ENU velocity: the true one, seen with the estimated heading;
+        with GPS, plus the estimate's wander (ekf_wander)."""
+        if not self.vision_mode:
+            return self.velocity + self.velocity_error
         e = self.heading_error
         return self.velocity if e == 0.0 else rotate_up(self.velocity, -e)
 
@@ -447,7 +457,12 @@ class Autopilot:
             self._took_off = True
             self._ground_time = 0.0
         e = self.heading_error  # the command is flown in the estimator's frame
-        m.step(self.cmd if e == 0.0 else rotate_up(self.cmd, e), dt)
+        if self._wander is not None and not self.vision_mode:
+            self._wander_step(dt)
+            # PX4 regulates its estimate: the true velocity settles at command - error
+            m.step(self.cmd - self.velocity_error, dt)
+        else:
+            m.step(self.cmd if e == 0.0 else rotate_up(self.cmd, e), dt)
         pos, vel = m.pos[0], m.vel[0]
         if pos[2] > self.ground + self.max_height:  # too weak to climb higher
             pos[2] = self.ground + self.max_height
@@ -467,6 +482,12 @@ class Autopilot:
                 self._rest()
         else:
             self._ground_time = 0.0
+
+    def _wander_step(self, dt: float) -> None:
+        """The estimate's error over dt (exact Ornstein-Uhlenbeck step)."""
+        a = np.exp(-dt / np.asarray(EKF_WANDER_TAU, float))
+        self.velocity_error = (self.velocity_error * a + self._wander * np.sqrt(1.0 - a * a)
+                               * self._rng.standard_normal(3))
 
     def _rest(self) -> None:
         m = self.model

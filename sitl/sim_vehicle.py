@@ -133,7 +133,8 @@ class SimVehicle:
         self._clock = clock
         self.params = ParamStore({"MAV_SYS_ID": self.system_id, **spec.params})
         self.autopilot = Autopilot(spec.spawn, self.params, spec.model,
-                                   math.radians(spec.yaw_deg), spec.boot_time, spec.alt_bias)
+                                   math.radians(spec.yaw_deg), spec.boot_time, spec.alt_bias,
+                                   ekf_wander=spec.ekf_wander, seed=spec.seed)
         self.mav = mav.MAVLink(None, srcSystem=self.system_id, srcComponent=1)
         self.mav.robust_parsing = True
         self.telemetry = Telemetry(self.autopilot, georef, self.mav)

@@ -48,6 +48,8 @@ class VehicleSpec(Settings):
     alt_bias: m, the height estimate's error with GPS (PX4's barometer puts its local
     origin up to about a metre off the ground at home): the local position reports the
     true height plus this; vision-mode vehicles take their height from vision instead.
+    ekf_wander: with GPS, the velocity estimate wanders off the truth as PX4 SIH's EKF2
+    did (mission.vehicle.EKF_WANDER_STD / _TAU); PX4 flies on it and reports it.
     """
 
     instance: int = setting(0, ge=0, le=254, doc="PX4 instance number")
@@ -72,6 +74,7 @@ class VehicleSpec(Settings):
                                          doc="the immediate ack of a mode change")
     seed: int | None = setting(None, doc="of the packet loss")
     alt_bias: float = setting(0.0, unit="m", ge=-5.0, le=5.0, doc="height estimate error")
+    ekf_wander: bool = setting(False, doc="the velocity estimate wanders as PX4 SIH's")
 
     def rules(self):
         for name in ("host", "bind"):

@@ -130,7 +130,7 @@ def test_ekf_wander_puts_px4s_estimator_error_in_the_loop(capsys):
     more than on exact estimates (measured 0.08 against 0.02 m)."""
     from gcs.cli import build_parser
     from gcs.cli.analysis import _plan
-    from mission.sim import EKF_WANDER_STD
+    from mission.vehicle import EKF_WANDER_STD
 
     args = build_parser().parse_args(["eval", "--ekf-wander"])
     assert _plan(args).options.ekf_std == EKF_WANDER_STD

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from mission.methods import variant_params
-from mission.sim import EKF_WANDER_STD, SimOptions, run_episode, scenario
-from mission.vehicle import VehicleParams
+from mission.sim import SimOptions, run_episode, scenario
+from mission.vehicle import EKF_WANDER_STD, VehicleParams
 
 
 def test_scenario_is_fixed_by_its_seed_and_spread_out():

@@ -148,6 +148,41 @@ def test_offboard_velocity_is_the_calibrated_response():
     assert ap.velocity[0] < 1.5 * 0.9  # lag and deficit after 2 s
 
 
+def test_ekf_wander_is_flown_and_reported_as_px4_sihs_estimator():
+    """ekf_wander (GPS): the velocity estimate is off the truth by an error of PX4 SIH's
+    size (std per axis within 40 % over 200 s) and correlation (a few s, not white);
+    PX4 regulates the estimate, so the estimate stays nearer the command than the truth
+    does, and the vehicle's true velocity follows minus the error. Without it the estimate
+    is the truth."""
+    from mission.vehicle import EKF_WANDER_STD
+
+    ap = Autopilot((0.0, 0.0, 0.0), ParamStore(), boot_time=0.1, ekf_wander=True, seed=4)
+    run(ap, 0.2)
+    takeoff_offboard(ap, up=3.0)
+    hover = Setpoint(velocity=(0.0, 0.0, 0.0))
+    run(ap, 10.0, hover)
+    err, est, true = [], [], []
+    for k in range(20000):
+        if k % 5 == 0:
+            ap.offboard_setpoint(hover)
+        ap.step(DT)
+        err.append(ap.nav_velocity - ap.velocity)
+        est.append(ap.nav_velocity.copy())
+        true.append(ap.velocity.copy())
+    err, est, true = np.array(err), np.array(est), np.array(true)
+    assert np.allclose(err.std(axis=0), EKF_WANDER_STD, rtol=0.4), err.std(axis=0)
+    rms = lambda x: np.sqrt((x * x).mean(axis=0))  # noqa: E731
+    assert (rms(est) < 0.7 * rms(true)).all(), (rms(est), rms(true))  # it flies its estimate
+    assert min(np.corrcoef(true[:, a], -err[:, a])[0, 1] for a in range(3)) > 0.7
+    lag = int(1.0 / DT)  # correlated over a second, as the sysid flight's error
+    r = [np.corrcoef(err[:-lag, a], err[lag:, a])[0, 1] for a in range(3)]
+    assert min(r) > 0.6, r
+    exact = make()
+    takeoff_offboard(exact)
+    run(exact, 2.0, hover)
+    assert np.array_equal(exact.nav_velocity, exact.velocity)
+
+
 def test_position_setpoint_in_local_ned_of_an_offset_vehicle():
     spawn = np.array([5.0, -3.0, 0.0])
     ap = make(spawn=spawn)

@@ -202,3 +202,20 @@ def test_messages_for_another_vehicle_on_a_shared_port_are_dropped_unparsed():
     assert _for_another(sp, 3) and _for_another(cmd, 3)
     assert not (_for_another(sp, 7) or _for_another(cmd, 7) or _for_another(everyone, 3)
                 or _for_another(hb, 3) or _for_another(sp + cmd, 3))
+
+
+def test_ekf_wander_reaches_the_simulated_vehicles_from_the_command_line():
+    """`swarmcap sitl --ekf-wander` (and a spec's ekf_wander) gives every vehicle PX4
+    SIH's wandering velocity estimate; without it the estimate is exact."""
+    from gcs.cli import build_parser
+    from gcs.cli.sitl import _specs
+    from sitl.sim_vehicle import SimVehicle
+
+    on = _specs(build_parser().parse_args(["sitl", "--vehicles", "2", "--ekf-wander"]))
+    off = _specs(build_parser().parse_args(["sitl", "--vehicles", "2"]))
+    assert all(s.ekf_wander for s in on) and not any(s.ekf_wander for s in off)
+    from mission.frames import GeoRef
+
+    g = GeoRef(47.0, 8.0, 400.0)
+    assert np.any(SimVehicle(on[0], g, lambda: 0.0).autopilot.velocity_error != 0)
+    assert not np.any(SimVehicle(off[0], g, lambda: 0.0).autopilot.velocity_error)

@@ -111,7 +111,7 @@ def _plan(args: argparse.Namespace) -> Plan:
     opts = SimOptions(timeout=args.timeout, noise_std=args.noise, gust_std=args.gust,
                       hold=args.hold or 0.0, wobble_window=max(args.hold or 30.0, 1.0))
     if args.ekf_wander:
-        from mission.sim import EKF_WANDER_STD
+        from mission.vehicle import EKF_WANDER_STD
 
         opts = dataclasses.replace(opts, ekf_std=EKF_WANDER_STD)
     if vehicle is not None:

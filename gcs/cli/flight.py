@@ -37,6 +37,9 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicle", metavar="VEHICLE.toml", default=None,
                    help="the simulated vehicles' response model (swarmcap fit --out), "
                         "which the mission also predicts with")
+    p.add_argument("--ekf-wander", action="store_true",
+                   help="the simulated vehicles' velocity estimates wander as PX4 SIH's EKF2 "
+                        "did (0.1-0.3 m/s, a few s correlation; with GPS, not with --mocap)")
     p.add_argument("--method", default="swarmcap", metavar="VARIANT",
                    help="the method flown, a variant of mission/methods.py (default "
                         "swarmcap; e.g. paper, swarmcap-recorded)")
@@ -150,7 +153,7 @@ def main_sim(args: argparse.Namespace) -> int:
     bad = _bad(args)
     if not 1 <= args.pursuers <= MAX_PURSUERS:
         bad = f"--pursuers {args.pursuers}: must be in 1..{MAX_PURSUERS}"
-    spec_kw = {}
+    spec_kw = {"ekf_wander": True} if args.ekf_wander else {}
     if args.vehicle:
         from gcs.config import load_vehicle
 

@@ -88,6 +88,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "value for all or one per vehicle")
     parser.add_argument("--vehicle", metavar="VEHICLE.toml", default=None,
                         help="the vehicles' response model (swarmcap fit --out)")
+    parser.add_argument("--ekf-wander", action="store_true",
+                        help="velocity estimates wander as PX4 SIH's EKF2 did (with GPS)")
     parser.add_argument("--duration", type=float, default=None,
                         help="stop after this many s (default: run until Ctrl-C)")
     parser.add_argument("--config-out", metavar="TOML", default=None,
@@ -126,7 +128,8 @@ def _specs(args: argparse.Namespace):
         faults = Faults(loss=args.loss, latency=args.latency, battery_drain=args.battery_drain,
                         at=tuple(scheduled.get(s.sysid, ())))
         b = bias[0] if len(bias) == 1 else bias[s.instance]
-        out.append(dataclasses.replace(s, faults=faults, alt_bias=float(b)))
+        out.append(dataclasses.replace(s, faults=faults, alt_bias=float(b),
+                                       ekf_wander=bool(args.ekf_wander)))
     return out
 
 
