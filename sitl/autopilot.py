@@ -41,7 +41,13 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from mission.frames import GRAVITY, enu_to_ned, wrap_pi
-from mission.vehicle import EKF_WANDER_STD, EKF_WANDER_TAU, VehicleModel, VehicleParams
+from mission.vehicle import (
+    EKF_WANDER_STD,
+    EKF_WANDER_TAU,
+    VehicleModel,
+    VehicleParams,
+    gust_step_noise,
+)
 from sitl.estimator import VisionEstimator, rotate_up, vision_mode
 from sitl.failsafe import (
     DISARM,
@@ -114,6 +120,7 @@ class Autopilot:
         # With GPS, the velocity estimate's error (world ENU, m/s): an Ornstein-Uhlenbeck
         # process as PX4 SIH's EKF2 showed (ekf_wander), else zero.
         self._wander = np.asarray(EKF_WANDER_STD, float) if ekf_wander else None
+        self._wander_tau = np.asarray(EKF_WANDER_TAU, float)
         self._rng = np.random.default_rng(seed)
         self.velocity_error = (self._wander * self._rng.standard_normal(3)
                                if self._wander is not None else np.zeros(3))
@@ -175,7 +182,7 @@ class Autopilot:
         """The estimated world ENU velocity: the true one, seen with the estimated heading;
         with GPS, plus the estimate's wander (ekf_wander)."""
         if not self.vision_mode:
-            return self.velocity + self.velocity_error
+            return self.velocity + (0.0 if self.landed else self.velocity_error)
         e = self.heading_error
         return self.velocity if e == 0.0 else rotate_up(self.velocity, -e)
 
@@ -474,7 +481,8 @@ class Autopilot:
                     vel[2] = 0.0
                     m.state[0, 2] = max(m.state[0, 2], 0.0)
                     m.state[0, 5] = max(m.state[0, 5], 0.0)
-            still = math.sqrt(vel @ vel) < 0.3 and self.cmd[2] <= TAKEOFF_CMD_UP
+            nav = self.nav_velocity  # PX4's land detector reads the estimate
+            still = math.sqrt(nav @ nav) < 0.3 and self.cmd[2] <= TAKEOFF_CMD_UP
             self._ground_time = self._ground_time + dt if still else 0.0
             if self._ground_time >= LAND_DETECT_S:
                 self.landed = True
@@ -485,9 +493,8 @@ class Autopilot:
 
     def _wander_step(self, dt: float) -> None:
         """The estimate's error over dt (exact Ornstein-Uhlenbeck step)."""
-        a = np.exp(-dt / np.asarray(EKF_WANDER_TAU, float))
-        self.velocity_error = (self.velocity_error * a + self._wander * np.sqrt(1.0 - a * a)
-                               * self._rng.standard_normal(3))
+        gust_step_noise(self.velocity_error[None], dt, self._wander, self._wander_tau,
+                        self._rng.standard_normal((1, 3)))
 
     def _rest(self) -> None:
         m = self.model

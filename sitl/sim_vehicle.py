@@ -396,7 +396,8 @@ class SimVehicle:
             self._odometry(msg)
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
-                self.send([self.mav.timesync_encode(int(self.autopilot.t * 1e9), msg.ts1)])
+                self.send([self.mav.timesync_encode(max(1, int(self.autopilot.t * 1e9)),
+                                                    msg.ts1)])  # tc1 = 0 would be a request
         elif kind == "PING":
             if msg.target_system == 0:
                 self.send([self.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),

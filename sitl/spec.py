@@ -44,7 +44,7 @@ class VehicleSpec(Settings):
     model: constants of the velocity response (mission.vehicle).
     first_mode_ack: the immediate ack of mode changes before commander's answer
     (MAV_RESULT_ACCEPTED as PX4, MAV_RESULT_IN_PROGRESS, or None for one ack only).
-    seed: random seed of the packet loss.
+    seed: random seed of the packet loss and of the estimate's wander.
     alt_bias: m, the height estimate's error with GPS (PX4's barometer puts its local
     origin up to about a metre off the ground at home): the local position reports the
     true height plus this; vision-mode vehicles take their height from vision instead.
@@ -72,7 +72,7 @@ class VehicleSpec(Settings):
     model: VehicleParams = field(default_factory=VehicleParams)
     first_mode_ack: int | None = setting(mav.MAV_RESULT_ACCEPTED,
                                          doc="the immediate ack of a mode change")
-    seed: int | None = setting(None, doc="of the packet loss")
+    seed: int | None = setting(None, doc="of the packet loss and the wander")
     alt_bias: float = setting(0.0, unit="m", ge=-5.0, le=5.0, doc="height estimate error")
     ekf_wander: bool = setting(False, doc="the velocity estimate wanders as PX4 SIH's")
 

@@ -174,6 +174,10 @@ def test_ekf_wander_is_flown_and_reported_as_px4_sihs_estimator():
     rms = lambda x: np.sqrt((x * x).mean(axis=0))  # noqa: E731
     assert (rms(est) < 0.7 * rms(true)).all(), (rms(est), rms(true))  # it flies its estimate
     assert min(np.corrcoef(true[:, a], -err[:, a])[0, 1] for a in range(3)) > 0.7
+    # it lands as PX4 does (the land detector reads the estimate) and, landed, reports rest
+    assert ap.set_mode(Mode.LAND) == ACCEPTED
+    run(ap, 20.0, until=lambda a: a.landed)
+    assert ap.landed and not np.any(ap.nav_velocity)
     lag = int(1.0 / DT)  # correlated over a second, as the sysid flight's error
     r = [np.corrcoef(err[:-lag, a], err[lag:, a])[0, 1] for a in range(3)]
     assert min(r) > 0.6, r

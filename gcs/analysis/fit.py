@@ -14,7 +14,7 @@ model and of the fitted one, and the parameters before and after.
 Timing: the command of tick k is taken as sent at the tick's mission time; the telemetry
 it used is the vehicle's state `link_age` + LATENCY earlier (LATENCY: PX4's publication
 to the ground station's receive, ~5 ms on PX4 SITL). Where the recording has the link's
-measured round trip (`link_rtt`, TIMESYNC), each way takes half of it: the command
+measured round trip (`link_rtt`, TIMESYNC), each way takes half its median: the command
 reaches the vehicle that much after the tick, the telemetry left it that much (at least
 LATENCY) before it arrived. So the model fitted is the vehicle's, not the vehicle and its
 link: the ground station adds the round trip it measures in flight on top of the model.
@@ -47,6 +47,14 @@ AXES = ("east", "north", "up")
 OFFBOARD = "OFFBOARD"
 
 
+def _half_round_trip(rec: Recording, j: int) -> float:
+    """s each way: half the median round trip vehicle j's link measured (0: none). One
+    figure per vehicle, so the command times keep their order."""
+    rtt = None if rec.link_rtt is None else rec.link_rtt[:, j]
+    ok = np.zeros(0) if rtt is None else rtt[np.isfinite(rtt) & (rtt > 0)]
+    return 0.5 * float(np.median(ok)) if len(ok) else 0.0
+
+
 def _vehicle_series(rec: Recording, j: int, latency: float):
     """(t_cmd, cmd, t_meas, vel, flying) of vehicle j: the ticks with a command, the
     distinct telemetry samples at their own time, and per tick whether it flew our
@@ -56,9 +64,8 @@ def _vehicle_series(rec: Recording, j: int, latency: float):
     mode = np.array([fm[j] == OFFBOARD if j < len(fm) else True for fm in rec.flight_mode],
                     dtype=bool)
     flying = has & mode & rec.armed[:, j].astype(bool)
-    half = np.zeros(len(rec.t)) if rec.link_rtt is None else np.nan_to_num(
-        0.5 * rec.link_rtt[:, j])  # s each way (0: not measured)
-    tm = rec.t - rec.link_age[:, j] - np.maximum(latency, half)
+    half = _half_round_trip(rec, j)
+    tm = rec.t - rec.link_age[:, j] - max(latency, half)
     v = rec.velocity[:, j]
     ok = np.all(np.isfinite(v), axis=1) & np.isfinite(tm)
     tm, v = tm[ok], v[ok]

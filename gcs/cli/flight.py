@@ -39,7 +39,8 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
                         "which the mission also predicts with")
     p.add_argument("--ekf-wander", action="store_true",
                    help="the simulated vehicles' velocity estimates wander as PX4 SIH's EKF2 "
-                        "did (0.1-0.3 m/s, a few s correlation; with GPS, not with --mocap)")
+                        "did (0.27 / 0.135 / 0.16 m/s east / north / up, 3-4 s correlation; "
+                        "with GPS, not with --mocap)")
     p.add_argument("--method", default="swarmcap", metavar="VARIANT",
                    help="the method flown, a variant of mission/methods.py (default "
                         "swarmcap; e.g. paper, swarmcap-recorded)")

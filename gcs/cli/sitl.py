@@ -89,7 +89,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicle", metavar="VEHICLE.toml", default=None,
                         help="the vehicles' response model (swarmcap fit --out)")
     parser.add_argument("--ekf-wander", action="store_true",
-                        help="velocity estimates wander as PX4 SIH's EKF2 did (with GPS)")
+                        help="velocity estimates wander as PX4 SIH's EKF2 did (0.27 / 0.135 / "
+                             "0.16 m/s east / north / up, 3-4 s correlation; with GPS)")
     parser.add_argument("--duration", type=float, default=None,
                         help="stop after this many s (default: run until Ctrl-C)")
     parser.add_argument("--config-out", metavar="TOML", default=None,

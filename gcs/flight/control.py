@@ -119,7 +119,7 @@ class Control:
         # round trip (the sample's way here, the command's way there).
         ages = np.array([s.age + s.link_delay for s in samples]
                         + [self.target_source.age(now)])
-        oldest = max((x for x, a in zip(ages, active, strict=False) if a), default=0.0)
+        oldest = max((x for x, a in zip(ages[:n], active, strict=True) if a), default=0.0)
         pos = np.where(active[:, None], pos, np.nan_to_num(pos))
         vel = np.where(active[:, None], vel, 0.0)
         tpos, tvel, known = self.target_source.estimate(now)
@@ -128,7 +128,7 @@ class Control:
             prev = self._prev.target_position if self._prev is not None else np.zeros(3)
             tpos, tvel, known = np.array(prev), np.zeros(3), False
         tsample = self.target_link.sample(now)
-        oldest = max(oldest, ages[n] if known else 0.0)
+        oldest = max(oldest, max(ages[n], tsample.age) if known else 0.0)
         self._note_links(samples, active, known, tsample, now, emit)
 
         if not known:

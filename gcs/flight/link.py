@@ -223,7 +223,7 @@ class VehicleLink:
         try:
             self._direct.send_message(MavlinkMessage("TIMESYNC", 0, 0, sid, 1, json.dumps(
                 {"tc1": 0, "ts1": ts1, "target_system": sid, "target_component": 1})))
-        except MavlinkDirectError:
+        except (MavlinkDirectError, RuntimeError):  # RuntimeError: the plugin is closed
             self._pings.pop(ts1, None)
 
     def sample(self, now: float) -> VehicleSample:

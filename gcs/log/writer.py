@@ -307,7 +307,7 @@ class Recorder(Observer):
                     s.velocity_ned), "origin": _xyz(s.origin), "armed": bool(s.armed),
                         "flight_mode": s.mode, "battery": _f(s.battery, 3),
                         "connected": bool(s.connected), "link_age": _f(s.age, 3),
-                        "link_rtt": _f(s.link_delay, 4),
+                        "link_rtt": _f(s.link_delay, 4) if s.link_delay > 0 else None,
                         "local_position_ok": bool(s.local_ok), "in_air": bool(s.in_air)}})
             if _finite(p):
                 ps = fx.pose(p, qw)
