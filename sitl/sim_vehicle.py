@@ -128,6 +128,7 @@ class SimVehicle:
                  clock: Callable[[], float]) -> None:
         self.spec = spec
         self.georef = georef
+        self.answers_timesync = True  # False: an autopilot without TIMESYNC (tests)
         self.system_id = spec.sysid
         self.faults = spec.faults
         self._clock = clock
@@ -395,7 +396,7 @@ class SimVehicle:
         elif kind == "ODOMETRY":
             self._odometry(msg)
         elif kind == "TIMESYNC":
-            if msg.tc1 == 0:
+            if msg.tc1 == 0 and self.answers_timesync:
                 self.send([self.mav.timesync_encode(max(1, int(self.autopilot.t * 1e9)),
                                                     msg.ts1)])  # tc1 = 0 would be a request
         elif kind == "PING":

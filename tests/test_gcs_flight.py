@@ -373,7 +373,8 @@ def test_a_slow_link_is_measured_and_the_mission_predicts_over_it():
     """MAVSDK's samples carry no time of their own, so a link 0.1 s slow each way looks
     like fresh telemetry; its TIMESYNC round trip (0.2 s) shows it, and the mission
     predicts that vehicle's state over its age plus the round trip (the tick's
-    telemetry_age, what the recording keeps as link_rtt). The other links stay fast."""
+    telemetry_age, what the recording keeps as link_rtt). The other links stay fast. A
+    vehicle that never answers is named to the operator once."""
     cfg, specs = sim_layout(1, ports=free_udp_ports(2))
 
     async def go(swarm):
@@ -391,6 +392,16 @@ def test_a_slow_link_is_measured_and_the_mission_predicts_over_it():
             c1 = r.vehicles[0]
             assert c1.age < 0.1 < 0.18 < c1.link_delay  # its callbacks look fresh
             assert r.telemetry_age >= c1.age + c1.link_delay - 1e-9
+            assert not any("TIMESYNC" in t for t in watch.texts())
+            # an autopilot that does not answer TIMESYNC: the operator is told, once
+            swarm.vehicle(links["target"].cfg.system_id).answers_timesync = False
+            links["target"]._rtts.clear()  # as if it never had
+            links["target"]._t_first_ping = time.monotonic()
+            await flight.fly(7.0)
+            said = [t for t in watch.texts() if "TIMESYNC" in t]
+            assert said == ["target does not answer TIMESYNC: its link's delay is not "
+                            "measured (its telemetry's age counts from arrival only)"], said
+            assert links["target"].link_delay == 0.0
             await flight.land_all()
             await flight.safe_ending()
             assert {o.state for o in flight.outcomes} == {"landed"}, flight.outcomes

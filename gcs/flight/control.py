@@ -28,6 +28,7 @@ from mission.step import Mission, StepOutput
 __all__ = ["Control", "LinkTarget"]
 
 FILTER_EVENT_EVERY = 2.0  # s: at most one (quiet) separation-filter event this often
+TIMESYNC_SILENT = 5.0  # s without an answer to TIMESYNC before the operator is told
 
 
 class LinkTarget:
@@ -75,6 +76,7 @@ class Control:
         self._tstate = initial_state(self._tk)
         self._prev: TickRecord | None = None
         self._target_known: bool | None = None
+        self._no_timesync: set[str] = set()  # links said not to answer TIMESYNC
         self._filter_window, self._filter_since = 0, 0.0
         self._captured = False
         self._warm_up()
@@ -196,6 +198,13 @@ class Control:
                 if self.fly_target and self.in_mission(self.target_link.name):
                     self._lost(self.target_link)
         self._target_known = bool(known)
+        for link in [*self.captures, self.target_link]:
+            silent = getattr(link, "timesync_silent", None)  # a link we do not ping: none
+            if (silent is not None and link.name not in self._no_timesync
+                    and silent(now) > TIMESYNC_SILENT):
+                self._no_timesync.add(link.name)
+                emit("link", f"{link.name} does not answer TIMESYNC: its link's delay is "
+                     "not measured (its telemetry's age counts from arrival only)")
 
     def _note_mission(self, t: float, out: StepOutput, emit) -> None:
         prev = self._prev.out if self._prev is not None else None

@@ -110,6 +110,7 @@ class VehicleLink:
         self._pings: dict[int, None] = {}  # ts1 (monotonic ns) of the requests in flight
         self._rtts: collections.deque[float] = collections.deque(maxlen=PINGS_KEPT)
         self._t_ping = -math.inf
+        self._t_first_ping = math.inf
         self._subscribe()
 
     def _subscribe(self) -> None:
@@ -208,11 +209,16 @@ class VehicleLink:
         r = sorted(self._rtts)
         return r[len(r) // 2] if r else 0.0
 
+    def timesync_silent(self, now: float) -> float:
+        """s it has been asked for round trips without answering one (0 once it has)."""
+        return 0.0 if self._rtts else max(0.0, now - self._t_first_ping)
+
     def ping(self, now: float) -> None:
         """Send a TIMESYNC request if PING_EVERY s have passed (non-blocking)."""
         if now - self._t_ping < PING_EVERY:
             return
         self._t_ping = now
+        self._t_first_ping = min(self._t_first_ping, now)
         ts1 = time.monotonic_ns()
         old = ts1 - int(PING_FORGET * 1e9)
         for k in list(self._pings):  # list(): the callback thread pops from it
