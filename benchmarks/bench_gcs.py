@@ -28,10 +28,11 @@ import time
 from pathlib import Path
 
 from gcs.cli.run import FlyOptions, fly, sim_layout
+from sitl.faults import Faults
 
 
 @contextlib.contextmanager
-def swarm_process(n: int, faults=None):
+def swarm_process(n: int, faults: Faults = Faults()):  # noqa: B008 (frozen)
     """N + 1 simulated vehicles in a process of their own (sitl.swarm.SwarmProcess, as
     `swarmcap sim` runs a large swarm) on free loopback ports; yields the ground
     station's configuration for them."""
@@ -40,8 +41,7 @@ def swarm_process(n: int, faults=None):
 
     from sitl.swarm import SwarmProcess
 
-    kw = {"faults": faults} if faults is not None else {}
-    cfg, specs = sim_layout(n, ports=free_udp_ports(n + 1), **kw)
+    cfg, specs = sim_layout(n, ports=free_udp_ports(n + 1), faults=faults)
     with SwarmProcess(specs):
         yield cfg
 
@@ -55,9 +55,7 @@ def main() -> int:
     ap.add_argument("--latency", type=float, default=0.0, help="s added to every datagram")
     ap.add_argument("--loss", type=float, default=0.0, help="datagram loss probability")
     a = ap.parse_args()
-    from sitl.faults import Faults
-
-    faults = Faults(latency=a.latency, loss=a.loss) if a.latency or a.loss else None
+    faults = Faults(latency=a.latency, loss=a.loss)  # Faults(): none
     if a.quick:
         a.n, a.duration = [4], 5.0
     bad = 0

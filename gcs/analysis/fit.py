@@ -50,8 +50,10 @@ OFFBOARD = "OFFBOARD"
 def _half_round_trip(rec: Recording, j: int) -> float:
     """s each way: half the median round trip vehicle j's link measured (0: none). One
     figure per vehicle, so the command times keep their order."""
-    rtt = None if rec.link_rtt is None else rec.link_rtt[:, j]
-    ok = np.zeros(0) if rtt is None else rtt[np.isfinite(rtt) & (rtt > 0)]
+    if rec.link_rtt is None:
+        return 0.0
+    rtt = rec.link_rtt[:, j]
+    ok = rtt[np.isfinite(rtt) & (rtt > 0)]
     return 0.5 * float(np.median(ok)) if len(ok) else 0.0
 
 

@@ -199,9 +199,7 @@ class Control:
                     self._lost(self.target_link)
         self._target_known = bool(known)
         for link in [*self.captures, self.target_link]:
-            silent = getattr(link, "timesync_silent", None)  # a link we do not ping: none
-            if (silent is not None and link.name not in self._no_timesync
-                    and silent(now) > TIMESYNC_SILENT):
+            if link.name not in self._no_timesync and link.timesync_silent(now) > TIMESYNC_SILENT:
                 self._no_timesync.add(link.name)
                 emit("link", f"{link.name} does not answer TIMESYNC: its link's delay is "
                      "not measured (its telemetry's age counts from arrival only)")

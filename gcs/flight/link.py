@@ -111,6 +111,7 @@ class VehicleLink:
         self._rtts: collections.deque[float] = collections.deque(maxlen=PINGS_KEPT)
         self._t_ping = -math.inf
         self._t_first_ping = math.inf
+        self._sid = cfg.system_id or system.get_system_id()  # TIMESYNC's target
         self._subscribe()
 
     def _subscribe(self) -> None:
@@ -225,7 +226,7 @@ class VehicleLink:
             if k < old:
                 self._pings.pop(k, None)
         self._pings[ts1] = None
-        sid = self.cfg.system_id or self.system.get_system_id()
+        sid = self._sid
         try:
             self._direct.send_message(MavlinkMessage("TIMESYNC", 0, 0, sid, 1, json.dumps(
                 {"tc1": 0, "ts1": ts1, "target_system": sid, "target_component": 1})))

@@ -122,6 +122,9 @@ class ObservedTarget:
     name: str
     link_delay = 0.0  # s: no link, no round trip (the mocap's latency is in its age)
 
+    def timesync_silent(self, now: float) -> float:
+        return 0.0  # nothing to ask
+
     def __init__(self, fusion, cfg: VehicleConfig) -> None:
         self.fusion = fusion
         self.cfg = cfg
