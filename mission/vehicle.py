@@ -428,11 +428,21 @@ class VehicleModel:
                              f"v_dn_max {p.v_dn_max})")
         vehicle_init_state(self.vel, self.state, self._p)
 
-    def step(self, cmd, dt: float, wind=None) -> None:
-        """Advance by dt (s) under velocity command cmd (m/s) and optional wind (m/s)."""
+    def step(self, cmd, dt: float, wind=None, acc=None) -> None:
+        """Advance by dt (s) under velocity command cmd (m/s) and optional wind (m/s).
+
+        acc (m/s^2): PX4's acceleration feed-forward (the `a` of a position + velocity +
+        acceleration setpoint), added to its velocity PID's output over the step, not
+        delayed. It enters exactly where the integrator does, so it rides on it for the
+        step (the vertical integrator's +-g bound then counts it too)."""
         w = self._zero_wind if wind is None else self._as_n3(wind, "wind")
+        a = None if acc is None else self._as_n3(acc, "acc")
+        if a is not None:
+            self.state[:, S_I:S_I + 3] += a
         vehicle_step(self.pos, self.vel, self.state, self._as_n3(cmd, "cmd"), w, float(dt),
                      self._p)
+        if a is not None:
+            self.state[:, S_I:S_I + 3] -= a
 
     @property
     def acc(self) -> np.ndarray:
