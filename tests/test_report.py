@@ -236,6 +236,58 @@ def test_write_report_of_a_synthetic_flight(tmp_path):
     assert all(f"({n}.png)" in md for n in PNGS)
 
 
+def test_flights_compared_side_by_side(tmp_path):
+    from dataclasses import replace as _replace
+
+    from gcs.log.compare import comparison_row, write_comparison
+
+    pos, t = passing(gap=0.2)
+    a = _replace(synthetic(pos, dt=0.05, captured_at=150), path=Path("a.mcap"),
+                 meta={"command": "swarmcap sim --target flee --record a.mcap"})
+    a.config["mission"]["target"]["strategy"] = "flee"
+    pos2 = pos.copy()
+    pos2[:, 2, 0] = np.linspace(0.0, 20.0, len(pos))  # the target runs 20 m in 10 s
+    b = _replace(synthetic(pos2, dt=0.05), path=Path("b.mcap"),
+                 meta={"command": "/x/.venv/bin/swarmcap fly swarm.toml --record b.mcap"})
+    ms = [flight_metrics(a), flight_metrics(b)]
+    ra, rb = comparison_row(a, ms[0]), comparison_row(b, ms[1])
+    assert (ra["flown_by"], ra["target"], rb["flown_by"], rb["target"]) == (
+        "swarmcap sim", "flee", "swarmcap fly", "game")
+    assert ra["success"] and ra["capture_time_s"] == pytest.approx(7.5) and not rb["success"]
+    assert ra["min_separation_m"] == pytest.approx(0.2) and ra["collisions"] == 1
+    assert ra["target_speed_mean_mps"] == 0.0
+    assert rb["target_speed_mean_mps"] == pytest.approx(2.0, rel=0.02)
+    paths, rows = write_comparison([a, b], ms, tmp_path / "cmp")
+    assert [p.name for p in paths] == ["comparison.png", "comparison.json", "comparison.md"]
+    _not_blank(paths[0])
+    md = paths[2].read_text()
+    assert "| a.mcap | swarmcap sim, 2 + 1 | swarmcap | flee | 7.50 s |" in md
+    assert "| b.mcap | swarmcap fly, 2 + 1 | swarmcap | game | not in 10 s |" in md
+    assert "0.20 m (1 collisions)" in md and "(comparison.png)" in md
+    assert json.loads(paths[1].read_text())[1]["capture_time_s"] is None  # NaN -> null
+
+
+def test_report_of_several_recordings_compares_them_and_names_one_it_cannot_read(
+        recorded_flight, tmp_path, capsys):
+    path, summary = recorded_flight
+    one, two = tmp_path / "one.mcap", tmp_path / "two.mcap"
+    shutil.copy(path, one)
+    shutil.copy(path, two)
+    bad = tmp_path / "bad.mcap"
+    bad.write_text("not a recording\n")
+    code, out, err = _report(capsys, one, bad, two, "--out", tmp_path / "both")
+    assert code == 2  # one could not be read; the others are reported and compared
+    assert err.count("swarmcap report: ") == 1 and "bad.mcap" in err and "Traceback" not in err
+    for d in ("one-report", "two-report"):
+        assert (tmp_path / d / "report.md").exists()
+    rows = json.loads((tmp_path / "both" / "comparison.json").read_text())
+    assert [r["flight"] for r in rows] == ["one.mcap", "two.mcap"]
+    assert rows[0]["capture_time_s"] == pytest.approx(summary["capture_time_s"])
+    assert "| one.mcap | " in out and "| two.mcap | " in out
+    code, _, err = _report(capsys, one, bad)
+    assert code == 2 and "nothing to compare" in err
+
+
 # -- errors ----------------------------------------------------------------------------------
 
 
@@ -305,7 +357,7 @@ def test_a_flight_that_ended_before_the_mission_reads_and_reports_its_events(tmp
 
 def test_report_is_registered():
     args = build_parser().parse_args(["report", "f.mcap", "--out", "d"])
-    assert args.file == "f.mcap" and args.out == "d" and callable(args.func)
+    assert args.files == ["f.mcap"] and args.out == "d" and callable(args.func)
 
 
 # -- a real recorded flight ------------------------------------------------------------------

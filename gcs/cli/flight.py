@@ -114,7 +114,9 @@ def _options(args: argparse.Namespace, kind: str, **kw):
 
 def _report(summary: dict, as_json: bool) -> None:
     if as_json:
-        print(json.dumps(_jsonable(summary), indent=2))
+        from gcs.log.markdown import jsonable  # NaN -> null
+
+        print(json.dumps(jsonable(summary), indent=2))
         return
     print("\nflight summary")
     for k, v in summary.items():
@@ -124,16 +126,6 @@ def _report(summary: dict, as_json: bool) -> None:
     for o in summary["outcomes"]:
         pos = "?" if o["position"] is None else "({:.1f}, {:.1f}, {:.1f})".format(*o["position"])
         print(f"  {o['name']:<8} {o['state']:<17} at {pos:<20} {o['what']}")
-
-
-def _jsonable(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    return x
 
 
 def _finish(summary: dict, as_json: bool) -> int:

@@ -62,42 +62,44 @@ def main_replay(args: argparse.Namespace) -> int:
 
 
 def add_report_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", metavar="FILE.mcap", help="a flight recording (swarmcap sim/fly "
-                   "--record)")
+    p.add_argument("files", metavar="FILE.mcap", nargs="+",
+                   help="flight recordings (swarmcap sim/fly --record); with several, each "
+                        "gets its report and they are compared side by side")
     p.add_argument("--out", metavar="DIR", default=None,
-                   help="where to write the report (default: <FILE stem>-report/ next to it)")
+                   help="where to write the report (default: <FILE stem>-report/ next to "
+                        "it); with several files, the comparison (default: "
+                        "comparison-report/ next to the first)")
 
 
 def _line(x) -> str:
     return " ".join(str(x).split())
 
 
-def main_report(args: argparse.Namespace) -> int:
+def _one_report(src: Path, out: Path):
+    """Write the report of one recording; (rec, metrics), or None after a one-line error."""
     from gcs.log.markdown import fmt as _f
     from gcs.log.markdown import write_report
     from gcs.log.metrics import flight_metrics
 
-    src = Path(args.file)
     try:
         rec = read_recording(src)
     except RecordingError as e:
         print(f"swarmcap report: {_line(e)}", file=sys.stderr)
-        return 2
+        return None
     if not len(rec) and not rec.events:
         why = f"truncated ({rec.problem}) " if rec.truncated else ""
         print(f"swarmcap report: {_line(f'{src}: {why}before its first complete control tick')}"
               ": nothing to report", file=sys.stderr)
-        return 2
+        return None
     if rec.truncated:
         print(f"swarmcap report: warning: {_line(rec.describe())}; reporting that part",
               file=sys.stderr)
-    out = Path(args.out) if args.out else src.with_name(f"{src.stem}-report")
     m = flight_metrics(rec)
     try:
         paths = write_report(rec, out, m)
     except OSError as e:
         print(f"swarmcap report: cannot write {out}: {e.strerror or e}", file=sys.stderr)
-        return 2
+        return None
     model = _model_section(rec, out)
     if model is not None:
         paths.insert(-2, model[0])
@@ -117,7 +119,37 @@ def main_report(args: argparse.Namespace) -> int:
     if model is not None:
         print(f"vehicle model against the flight ({model[1]} windows): RMS east/north/up "
               + " / ".join(f"{x:.3f}" for x in model[2]) + " m/s")
-    return 0
+    return rec, m
+
+
+def main_report(args: argparse.Namespace) -> int:
+    from gcs.log.compare import comparison_table, write_comparison
+
+    files = [Path(f) for f in args.files]
+    several = len(files) > 1
+    done = []
+    for src in files:
+        out = src.with_name(f"{src.stem}-report")
+        if args.out and not several:
+            out = Path(args.out)
+        r = _one_report(src, out)
+        if r is not None:
+            done.append(r)
+    failed = len(files) - len(done)
+    if several and len(done) >= 2:
+        out = Path(args.out) if args.out else files[0].with_name("comparison-report")
+        try:
+            paths, rows = write_comparison([r for r, _ in done], [m for _, m in done], out)
+        except OSError as e:
+            print(f"swarmcap report: cannot write {out}: {e.strerror or e}", file=sys.stderr)
+            return 2
+        for p in paths:
+            print(p)
+        print(comparison_table(rows))
+    elif several:
+        print(f"swarmcap report: {failed} of {len(files)} recordings could not be read: "
+              "nothing to compare", file=sys.stderr)
+    return 2 if failed else 0
 
 
 def _model_section(rec, out: Path):

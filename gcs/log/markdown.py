@@ -17,11 +17,11 @@ from mission.capture import PHASE_NAMES
 MAX_EVENTS = 200  # rows of the Markdown event table
 
 
-def _jsonable(x):
+def jsonable(x):
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, np.generic):
         x = x.item()
     if isinstance(x, float) and not math.isfinite(x):
@@ -38,7 +38,7 @@ def fmt(x, unit: str = "", nd: int = 2) -> str:
     return text + (f" {unit}" if unit else "")
 
 
-def _cell(text: str) -> str:
+def cell(text: str) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
@@ -102,10 +102,10 @@ def markdown(rec: Recording, m: dict, images: list[tuple[str, str]]) -> str:
                  + (f" by `{m['command']}`" if m["command"] else "") + f"; {intro}")
     out += [intro, ""]
     if rec.truncated:
-        out += [f"**Truncated file** ({_cell(rec.problem)}): this report covers what could be "
+        out += [f"**Truncated file** ({cell(rec.problem)}): this report covers what could be "
                 f"read, up to t = {fmt(m['t_end_s'])} s.", ""]
     out += ["## Metrics", "", "| metric | value |", "|---|---|"]
-    out += [f"| {a} | {_cell(b)} |" for a, b in rows]
+    out += [f"| {a} | {cell(b)} |" for a, b in rows]
     phases = [p for p in PHASE_NAMES if any(m["phase_time_s"][c][p] > 0 for c in rec.captures)]
     out += ["", "## Per capture UAV", "",
             "| UAV | path m | max speed m/s | distance to target at "
@@ -123,7 +123,7 @@ def markdown(rec: Recording, m: dict, images: list[tuple[str, str]]) -> str:
     if m["event_list"]:
         out += ["| t (s) | kind | event |", "|---:|---|---|"]
         shown = m["event_list"][:MAX_EVENTS]
-        out += [f"| {fmt(e['t_s'])} | {e['kind']} | {_cell(e['text'])} |" for e in shown]
+        out += [f"| {fmt(e['t_s'])} | {e['kind']} | {cell(e['text'])} |" for e in shown]
         if len(m["event_list"]) > len(shown):
             out += ["", f"... and {len(m['event_list']) - len(shown)} more (all of them are "
                     "in metrics.json)"]
@@ -153,7 +153,7 @@ def write_report(rec: Recording, out_dir: str | Path, metrics: dict | None = Non
             paths.append(draw(rec, m, tp, s, cols, out / name))
             images.append((name, caption))
     mj = out / "metrics.json"
-    mj.write_text(json.dumps(_jsonable(m), indent=2) + "\n")
+    mj.write_text(json.dumps(jsonable(m), indent=2) + "\n")
     md = out / "report.md"
     md.write_text(markdown(rec, m, images))
     return paths + [mj, md]
