@@ -275,17 +275,28 @@ def test_report_of_several_recordings_compares_them_and_names_one_it_cannot_read
     shutil.copy(path, two)
     bad = tmp_path / "bad.mcap"
     bad.write_text("not a recording\n")
-    code, out, err = _report(capsys, one, bad, two, "--out", tmp_path / "both")
+    code, out, err = _report(capsys, one, bad, two)
     assert code == 2  # one could not be read; the others are reported and compared
     assert err.count("swarmcap report: ") == 1 and "bad.mcap" in err and "Traceback" not in err
-    for d in ("one-report", "two-report"):
+    for d in ("one-report", "two-report"):  # beside each file, as with one
         assert (tmp_path / d / "report.md").exists()
-    rows = json.loads((tmp_path / "both" / "comparison.json").read_text())
+    rows = json.loads((tmp_path / "comparison-report" / "comparison.json").read_text())
     assert [r["flight"] for r in rows] == ["one.mcap", "two.mcap"]
     assert rows[0]["capture_time_s"] == pytest.approx(summary["capture_time_s"])
     assert "| one.mcap | " in out and "| two.mcap | " in out
     code, _, err = _report(capsys, one, bad)
     assert code == 2 and "nothing to compare" in err
+    # Two files of one name (two runs' run.mcap), everything into --out.
+    for d in ("a", "b"):
+        (tmp_path / d).mkdir()
+        shutil.copy(path, tmp_path / d / "run.mcap")
+    code, out, err = _report(capsys, tmp_path / "a/run.mcap", tmp_path / "b/run.mcap",
+                             "--out", tmp_path / "both")
+    assert code == 0 and err == ""
+    for d in ("run-report", "run-2-report"):
+        assert (tmp_path / "both" / d / "report.md").exists()
+    rows = json.loads((tmp_path / "both" / "comparison.json").read_text())
+    assert [r["flight"] for r in rows] == ["a/run.mcap", "b/run.mcap"]
 
 
 # -- errors ----------------------------------------------------------------------------------
@@ -353,6 +364,12 @@ def test_a_flight_that_ended_before_the_mission_reads_and_reports_its_events(tmp
     assert code == 0, err
     md = (tmp_path / "r" / "report.md").read_text()
     assert "take-off: not at 2 m" in md and "not captured" in out
+    # ... and compared with another flight it is a row of dashes, not a crash
+    code, out, err = _report(capsys, path, path, "--out", tmp_path / "c")
+    assert code == 0, err
+    row = next(r for r in out.splitlines() if r.startswith("| refused.mcap"))
+    assert "| - |" in row and "nan" not in row
+    assert (tmp_path / "c" / "comparison.png").stat().st_size > 0
 
 
 def test_report_is_registered():

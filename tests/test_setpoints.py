@@ -9,15 +9,19 @@ from mission.vehicle import VehicleModel
 # PX4 SIH, px4-sih-possetpoint/README.md, EKF after the first turn: fitted radius (m) and
 # mean along-track lag (s) of the R = 1.5 m circles. The model was fitted to the velocity
 # setpoint flight only.
-PX4 = {("pv", 1.5): (1.73, 0.73), ("pva", 1.5): (1.22, 0.38), ("v", 1.5): (1.77, 0.66),
-       ("pv", 2.5): (1.37, 0.71), ("pva", 2.5): (1.15, 0.20), ("v", 2.5): (1.47, 0.73)}
+# (mode, speed m/s, centre speed m/s) -> (radius, lag).
+PX4 = {("pv", 1.5, 0.0): (1.73, 0.73), ("pva", 1.5, 0.0): (1.22, 0.38),
+       ("v", 1.5, 0.0): (1.77, 0.66), ("pv", 2.5, 0.0): (1.37, 0.71),
+       ("pva", 2.5, 0.0): (1.15, 0.20), ("v", 2.5, 0.0): (1.47, 0.73),
+       ("pv", 1.5, 1.0): (1.65, 0.76), ("pva", 1.5, 1.0): (1.23, 0.38)}
 
 
-@pytest.mark.parametrize(("mode", "speed"), sorted(PX4))
-def test_the_model_flies_px4s_position_setpoint_circles_as_px4_did(mode, speed):
-    radius, lag = PX4[mode, speed]
-    r = fly_circle(mode, 1.5, speed, duration=25.0 if speed == 1.5 else 20.0)
-    assert abs(r.radius - radius) < 0.12
+@pytest.mark.parametrize(("mode", "speed", "centre"), sorted(PX4))
+def test_the_model_flies_px4s_position_setpoint_circles_as_px4_did(mode, speed, centre):
+    radius, lag = PX4[mode, speed, centre]
+    dur = 25.0 if (speed, centre) == (1.5, 0.0) else 20.0
+    r = fly_circle(mode, 1.5, speed, centre, duration=dur)
+    assert abs(r.radius - radius) < 0.07
     assert abs(r.lag_s - lag) < 0.06
 
 

@@ -14,11 +14,11 @@ the px4-sih-possetpoint flight through `mission.vehicle`'s model in each way:
 - `v+lead`: `v` with the acceleration fed forward as the swarmcap ring does it (the
   mission's `pipeline.accel_ff`): v_ref + accel_ff a_ref + GROUND_KP (p_ref - p).
 
-PX4 runs its position loop at POSITION_RATE; the setpoint reaches it one tick-hold later
-than it was computed, and the model's dead time (delay_h) lies behind PX4's controller
-either way. The figures are those of the flight's analysis (after the first turn): the
-radius of a circle fitted to the path in the moving centre's frame, the mean radial error
-and the along-track lag (angle behind the reference / omega).
+PX4 runs its position loop at POSITION_RATE on its own state; what it outputs (v_sp, and
+a_ref with it) passes the model's dead time (delay_h) as a velocity setpoint does, so the
+dead time is in every kind's loop. The figures are those of the flight's analysis (after
+the first turn): the radius of a circle fitted to the path in the moving centre's frame,
+the mean radial error and the along-track lag (angle behind the reference / omega).
 """
 
 from __future__ import annotations
@@ -87,6 +87,9 @@ def fly_circle(mode: str, radius: float = 1.5, speed: float = 1.5,
 
     model = VehicleModel(params)
     model.reset(ref(0.0)[1])
+    # a_ref reaches PX4's controller when the v_sp computed with it does (delay_h later)
+    acc_lag = round(model.params.delay_h / h)
+    acc_line = [np.zeros(3)] * (acc_lag + 1)
     history = [model.pos[0].copy()] * (lag_ticks + 1)
     t = 0.0
     rows = []
@@ -104,7 +107,9 @@ def fly_circle(mode: str, radius: float = 1.5, speed: float = 1.5,
             if mode in ("pv", "pva"):
                 e = sp_p - model.pos[0]
                 cmd = sp_v + np.array([MPC_XY_P * e[0], MPC_XY_P * e[1], MPC_Z_P * e[2]])
-                model.step(cmd, h, acc=sp_a)
+                acc_line.append(sp_a)
+                del acc_line[:-(acc_lag + 1)]
+                model.step(cmd, h, acc=acc_line[0])
             else:
                 model.step(cmd, h)
             t += h

@@ -67,8 +67,9 @@ def add_report_arguments(p: argparse.ArgumentParser) -> None:
                         "gets its report and they are compared side by side")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="where to write the report (default: <FILE stem>-report/ next to "
-                        "it); with several files, the comparison (default: "
-                        "comparison-report/ next to the first)")
+                        "it); with several files, the comparison and, in DIR/<stem>-report/, "
+                        "each report (default: comparison-report/ next to the first file, "
+                        "each report next to its file)")
 
 
 def _line(x) -> str:
@@ -128,10 +129,17 @@ def main_report(args: argparse.Namespace) -> int:
     files = [Path(f) for f in args.files]
     several = len(files) > 1
     done = []
+    used: set[str] = set()
     for src in files:
         out = src.with_name(f"{src.stem}-report")
         if args.out and not several:
             out = Path(args.out)
+        elif args.out:  # several: every report inside DIR, a name twice gets a number
+            name, k = f"{src.stem}-report", 2
+            while name in used:
+                name, k = f"{src.stem}-{k}-report", k + 1
+            used.add(name)
+            out = Path(args.out) / name
         r = _one_report(src, out)
         if r is not None:
             done.append(r)
@@ -147,8 +155,8 @@ def main_report(args: argparse.Namespace) -> int:
             print(p)
         print(comparison_table(rows))
     elif several:
-        print(f"swarmcap report: {failed} of {len(files)} recordings could not be read: "
-              "nothing to compare", file=sys.stderr)
+        print(f"swarmcap report: {failed} of {len(files)} recordings could not be "
+              "reported: nothing to compare", file=sys.stderr)
     return 2 if failed else 0
 
 

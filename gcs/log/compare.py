@@ -3,13 +3,15 @@
 The comparison is the table issue 15 put PX4 SIH beside our simulated vehicles in (what
 flew, method, target, capture, path per UAV, ring wobble, separation-filter corrections,
 geofence limits, closest pair, the target's speed) and one figure: every flight's
-distances to the target on the same axes, the capture band and the wobble window marked.
+distances to the target, one panel per flight on shared axes, the capture band and the
+wobble window marked.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -51,12 +53,23 @@ def target_speeds(rec: Recording) -> tuple[float, float]:
     return (float(v.mean()), float(v.max())) if len(v) else (math.nan, math.nan)
 
 
-def comparison_row(rec: Recording, m: dict) -> dict:
+def flight_labels(recs: list[Recording]) -> list[str]:
+    """Each flight's name in the comparison: its file name, or where two share one, its
+    path from the files' common folder."""
+    names = [r.path.name for r in recs]
+    if len(set(names)) == len(names):
+        return names
+    paths = [r.path.resolve() for r in recs]
+    root = Path(os.path.commonpath([p.parent for p in paths]))
+    return [str(p.relative_to(root)) for p in paths]
+
+
+def comparison_row(rec: Recording, m: dict, label: str | None = None) -> dict:
     """One flight's figures for the comparison (JSON-ready; NaN where none exists)."""
     mean, top = target_speeds(rec)
     return {
-        "flight": rec.path.name, "file": str(rec.path), "flown_by": flown_by(m),
-        "vehicles": f"{m['n']} + 1", "method": m["method"] or "-",
+        "flight": label or rec.path.name, "file": str(rec.path), "flown_by": flown_by(m),
+        "vehicles": f"{m['n']} + 1", "method": m["method"] or "-", "ticks": m["ticks"],
         "target": target_strategy(rec), "success": m["success"],
         "capture_time_s": m["capture_time_s"], "duration_s": m["duration_s"],
         "path_length_mean_m": m["path_length_mean_m"], "path_until": m["path_until"],
@@ -75,8 +88,8 @@ def comparison_table(rows: list[dict]) -> str:
     for r in rows:
         cap = (f"{r['capture_time_s']:.2f} s" if r["success"]
                else f"not in {r['duration_s']:.0f} s")
-        path = fmt(r["path_length_mean_m"], "m", 1)
-        if r["path_until"] != "capture":
+        path = fmt(r["path_length_mean_m"], "m", 1) if r["ticks"] else "-"
+        if r["ticks"] and r["path_until"] != "capture":
             path += " (whole flight)"
         closest = fmt(r["min_separation_m"], "m")
         if r["collisions"]:
@@ -101,7 +114,8 @@ def comparison_markdown(rows: list[dict], image: str | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def comparison_figure(recs: list[Recording], ms: list[dict], path: Path) -> Path:
+def comparison_figure(recs: list[Recording], ms: list[dict], path: Path,
+                      labels: list[str] | None = None) -> Path:
     """Each flight's distances to the target, one panel per flight, on shared axes."""
     import matplotlib
 
@@ -113,10 +127,11 @@ def comparison_figure(recs: list[Recording], ms: list[dict], path: Path) -> Path
     fig, axes = plt.subplots(len(recs), 1, figsize=(8, 2.4 * len(recs) + 0.6), sharex=True,
                              sharey=True, squeeze=False)
     band = [float(np.nanmax(r.r_l + r.r_x)) for r in recs if len(r)]
-    for ax, rec, m in zip(axes[:, 0], recs, ms, strict=True):
+    labels = labels or flight_labels(recs)
+    for ax, rec, m, name in zip(axes[:, 0], recs, ms, labels, strict=True):
         n = rec.n
         if not len(rec):
-            ax.set_title(f"{rec.path.name}: no control tick", fontsize=9)
+            ax.set_title(f"{name}: no control tick", fontsize=9)
             continue
         tp = timeline(rec)
         s = plots.stride(len(rec))
@@ -129,7 +144,7 @@ def comparison_figure(recs: list[Recording], ms: list[dict], path: Path) -> Path
         if math.isfinite(m["ring_wobble_rms_m"]) and tp[-1] - tp[0] > w:
             ax.axvspan(tp[-1] - w, tp[-1], color="0.5", alpha=0.08, lw=0)
         ax.set_xlabel("")
-        ax.set_title(f"{rec.path.name} ({flown_by(m)}, {m['method'] or '-'}, target "
+        ax.set_title(f"{name} ({flown_by(m)}, {m['method'] or '-'}, target "
                      f"{target_strategy(rec)}): wobble {fmt(m['ring_wobble_rms_m'], 'm')}",
                      fontsize=9)
         ax.legend(fontsize=6, ncol=4, loc="upper right")
@@ -145,8 +160,9 @@ def write_comparison(recs: list[Recording], ms: list[dict], out_dir: Path
     returns the paths and the rows."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    rows = [comparison_row(r, m) for r, m in zip(recs, ms, strict=True)]
-    png = comparison_figure(recs, ms, out / "comparison.png")
+    labels = flight_labels(recs)
+    rows = [comparison_row(r, m, lab) for r, m, lab in zip(recs, ms, labels, strict=True)]
+    png = comparison_figure(recs, ms, out / "comparison.png", labels)
     js = out / "comparison.json"
     js.write_text(json.dumps(jsonable(rows), indent=2) + "\n")
     md = out / "comparison.md"

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.log.figures import FIGURES
 from gcs.log.metrics import flight_metrics, timeline
 from gcs.log.reader import Recording
 from mission.capture import PHASE_NAMES
@@ -139,6 +138,7 @@ def write_report(rec: Recording, out_dir: str | Path, metrics: dict | None = Non
                  ) -> list[Path]:
     """Figures (PNG), metrics.json and report.md of the recording into out_dir."""
     from gcs import plotting as plots
+    from gcs.log.figures import FIGURES  # matplotlib: only when figures are drawn
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
