@@ -38,6 +38,7 @@ import asyncio
 import collections
 import json
 import math
+import threading
 import time
 from collections.abc import Callable
 
@@ -107,7 +108,10 @@ class VehicleLink:
         self._param = ParamAsync(AsyncSystem(system))
         self._pending: set[asyncio.Future] = set()
         self._direct = MavlinkDirect(system)
-        self._pings: dict[int, None] = {}  # ts1 (monotonic ns) of the requests in flight
+        # ts1 (monotonic ns) of the requests in flight, and the round trips: shared with
+        # MAVSDK's callback thread, under _ping_lock
+        self._ping_lock = threading.Lock()
+        self._pings: dict[int, None] = {}
         self._rtts: collections.deque[float] = collections.deque(maxlen=PINGS_KEPT)
         self._t_ping = -math.inf
         self._t_first_ping = math.inf
@@ -153,8 +157,9 @@ class VehicleLink:
         def timesync(m, _):
             f = json.loads(m.fields_json)
             ts1 = int(f.get("ts1", 0))
-            if f.get("tc1", 0) != 0 and self._pings.pop(ts1, 0) is None:
-                self._rtts.append((time.monotonic_ns() - ts1) * 1e-9)
+            with self._ping_lock:
+                if f.get("tc1", 0) != 0 and self._pings.pop(ts1, 0) is None:
+                    self._rtts.append((time.monotonic_ns() - ts1) * 1e-9)
 
         t.subscribe_position_velocity_ned(pv)
         self._direct.subscribe_message("TIMESYNC", timesync)
@@ -207,7 +212,8 @@ class VehicleLink:
     @property
     def link_delay(self) -> float:
         """s, the link's round trip (median of the last PINGS_KEPT; 0 before the first)."""
-        r = sorted(self._rtts)
+        with self._ping_lock:
+            r = sorted(self._rtts)
         return r[len(r) // 2] if r else 0.0
 
     def timesync_silent(self, now: float) -> float:
@@ -222,16 +228,17 @@ class VehicleLink:
         self._t_first_ping = min(self._t_first_ping, now)
         ts1 = time.monotonic_ns()
         old = ts1 - int(PING_FORGET * 1e9)
-        for k in list(self._pings):  # list(): the callback thread pops from it
-            if k < old:
-                self._pings.pop(k, None)
-        self._pings[ts1] = None
+        with self._ping_lock:
+            for k in [k for k in self._pings if k < old]:
+                del self._pings[k]
+            self._pings[ts1] = None
         sid = self._sid
         try:
             self._direct.send_message(MavlinkMessage("TIMESYNC", 0, 0, sid, 1, json.dumps(
                 {"tc1": 0, "ts1": ts1, "target_system": sid, "target_component": 1})))
         except (MavlinkDirectError, RuntimeError):  # RuntimeError: the plugin is closed
-            self._pings.pop(ts1, None)
+            with self._ping_lock:
+                self._pings.pop(ts1, None)
 
     def sample(self, now: float) -> VehicleSample:
         """The latest telemetry as one tick reads it (and a round trip sent when due)."""
