@@ -1,8 +1,8 @@
-"""Why the fleeing target on the slower vehicle (lag x 1.5, N = 4) is the row that fails.
+"""Where the ring's limits are: the failing robustness row, and the wobble against runners.
 
-    .venv/bin/python benchmarks/flee_limit.py [--episodes K] [--seed S]
+    .venv/bin/python benchmarks/ring_limits.py [--episodes K] [--seed S]
 
-Prints two measurements (issue 15, item 4):
+Prints three measurements (issue 15, items 2 and 4):
 1. the fleeing target against a ring of 4 held still at r_l around it: how far off the
    ring's centre it circles (RMS, last 54 s of 60) and the share of ticks the capture
    test's gap condition fails, on the fitted vehicle and with every lag x 1.5. The target
@@ -10,7 +10,11 @@ Prints two measurements (issue 15, item 4):
    test (+-20 % of even at r_l = 1.5 m) allows about 0.33 m;
 2. the robustness row flee x lag x 1.5 x 4 (`mission.sim.run_episode`, episodes seeds S..)
    with the mission's model as it is (the fitted vehicle) and told the true lag: what a
-   vehicle model adapted in flight could gain at most.
+   vehicle model adapted in flight could gain at most;
+3. the ring wobble against the straight runner (fitted vehicle, N = 4, the last 30 s of a
+   30 s hold after the capture, 10 episodes from seed S), over all of it and outside the
+   target's turns (its acceleration above 1 m/s^2, and 1 s either side): the runner
+   reverses at the walls at 2.5 m/s, which a vehicle 0.24 s late cannot follow closely.
 """
 
 from __future__ import annotations
@@ -69,6 +73,28 @@ def row(episodes: int, seed: int, told: bool) -> tuple[float, float]:
     return float(np.mean([r.success for r in res])), float(np.mean(times)) if times else math.nan
 
 
+def runner_wobble(seed: int, episodes: int = 10) -> tuple[float, float, float]:
+    """(wobble m, wobble outside the turns m, share of the time in turns) against the
+    straight runner: the worst UAV's RMS of its distance to the target minus its mean."""
+    p = variant_params("swarmcap", {"target": {"strategy": "straight"}})
+    every, quiet, busy_share = [], [], []
+    for k in range(episodes):
+        r = run_episode(p, 4, seed + k, SimOptions(record_every=1, hold=30.0))
+        t, pos, tgt = r.times, r.positions, r.target
+        m = t > t[-1] - 30.0
+        dd = np.linalg.norm(pos[m] - tgt[m][:, None, :], axis=2)
+        dd -= dd.mean(axis=0)
+        v = np.gradient(tgt[m], t[m], axis=0)
+        acc = np.linalg.norm(np.gradient(v, t[m], axis=0)[:, :2], axis=1)
+        w = round(1.0 / p.dt)
+        busy = np.convolve((acc > 1.0).astype(float), np.ones(2 * w + 1), "same") > 0
+        every.append(np.sqrt(np.mean(dd ** 2, axis=0)).max())
+        if (~busy).any():
+            quiet.append(np.sqrt(np.mean(dd[~busy] ** 2, axis=0)).max())
+        busy_share.append(busy.mean())
+    return float(np.mean(every)), float(np.mean(quiet)), float(np.mean(busy_share))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--episodes", type=int, default=100)
@@ -86,6 +112,9 @@ def main() -> None:
         what = "told the true lag" if told else "the fitted vehicle"
         print(f"flee x lag x 1.5 x 4, mission model = {what}: success {s:.2f}, "
               f"capture {c:.1f} s ({args.episodes} episodes from seed {args.seed})")
+    w, q, b = runner_wobble(args.seed)
+    print(f"straight runner, fitted vehicle x 4: ring wobble {w:.3f} m, outside its turns "
+          f"{q:.3f} m; turning {100 * b:.0f} % of the time (10 episodes from seed {args.seed})")
     print(f"({time.perf_counter() - t0:.0f} s)")
 
 
