@@ -35,3 +35,12 @@ def test_bench_json_rows(capsys):
         assert [r["n"] for r in out[key]] == [4]
         for r in out[key]:
             assert 0 < r["median_ms"] <= r["p99_ms"] and r["ratio"] > 1
+
+
+def test_the_views_token_is_not_recorded_with_the_command_line():
+    from gcs.cli.flight import redacted
+
+    assert redacted(["sim", "--token", "s3cret-s3cret-s3cret", "--record", "x.mcap",
+                     "--token=an0ther-an0ther-an0ther"]) == [
+        "sim", "--token", "***", "--record", "x.mcap", "--token=***"]
+    assert redacted(["fly", "swarm.toml"]) == ["fly", "swarm.toml"]

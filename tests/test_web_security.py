@@ -205,6 +205,64 @@ def test_only_the_token_holder_commands(capfd):
     assert "Traceback" not in out + err and "Error" not in out + err, out + err
 
 
+def test_the_page_obeys_only_its_own_address_and_big_frames_are_not_decoded():
+    """viser's page connects to whatever ?websocket= names (and runs the script that server
+    sends) and loads ?playbackPath=: a link to the view's own address with either, from a
+    hostile page, must not load it. The page forbids framing and foreign connections."""
+    import numpy as np
+
+    from gcs.flight.tick import VehicleSample
+
+    flight = StandIn()
+
+    async def go() -> None:
+        view = LiveView(SETUP, control=flight, port=free_port())
+        view.start()
+        port = view.server.get_port()
+        own, ws, token = f"http://127.0.0.1:{port}", f"ws://127.0.0.1:{port}/", view.token
+        try:
+            r = await asyncio.to_thread(get, port, f"/?token={token}")
+            assert r.status == 200
+            csp = r.getheader("Content-Security-Policy")
+            assert "frame-ancestors 'none'" in csp
+            assert f"connect-src 'self' ws://127.0.0.1:{port} " in csp
+            assert r.getheader("X-Frame-Options") == "DENY"
+            assert r.getheader("Referrer-Policy") == "no-referrer"
+            for q in (f"?websocket=ws://evil.example:9000&token={token}",
+                      f"?token={token}&playbackPath=http://evil.example/x.viser",
+                      f"?token={token}&darkMode", "?websocket=ws://evil.example:9000"):
+                assert (await asyncio.to_thread(get, port, "/" + q)).status == 403, q
+            assert await refused(ws + f"?token={token}&websocket=x", origin=own) == 403
+            assert view.gate.refused["query"] == 5
+            async with Probe(ws + f"?token={token}", origin=own) as a:
+                assert await a.wait_for(lambda: set(LABELS) <= set(a.gui()))
+                await a.send(b"\x80" * (20 << 10))  # over MAX_FRAME: dropped undecoded
+                assert await a.wait_for(lambda: view.gate.dropped["too long"] == 1)
+                assert a.open
+                with contextlib.suppress(websockets.exceptions.ConnectionClosed):
+                    await a.send(b"\x80" * (100 << 10))  # over the limit: closed
+                    await asyncio.sleep(0.5)
+                    await a.send(b"\x80")
+                assert await a.wait_for(lambda: not a.open)
+            async with Probe(ws + f"?token={token}", origin=own) as b:  # it still serves
+                assert await b.wait_for(lambda: set(LABELS) <= set(b.gui()))
+            assert flight.calls == []
+            # what a vehicle or a recording names is shown as text, not run as HTML
+            hostile = '<img src=x onerror="alert(1)">'
+            nan = np.full(3, np.nan)
+            view.on_status(hostile, [VehicleSample(
+                "c1", np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), nan, nan,
+                np.zeros(3), False, hostile, 1.0, True, 0.1, True, False)])
+            view._update_panel()
+            shown = view._vehicles_h.content + view._mission_h.content
+            assert "<img" not in shown and "&lt;img src=x onerror=&quot;alert(1)&quot;&gt;" \
+                in shown
+        finally:
+            view.stop()
+
+    asyncio.run(go())
+
+
 def test_drops_are_reported_at_most_every_two_seconds():
     flight = StandIn()
     view = LiveView(SETUP, control=flight)

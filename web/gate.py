@@ -9,6 +9,12 @@ does not exist raises inside it). The gate puts three checks in front of it:
   HttpOnly, SameSite=Strict cookie named for the port, so the page's websocket (which
   viser's client opens without the page's query string) carries the secret by itself. A
   websocket is *authorised* when it presents the cookie or `?token=T` on its own path.
+* **The page's own address only**: a request whose query holds anything but `token` is
+  refused (403). viser's page obeys `?websocket=` (it connects to that server, which may
+  send it script to run) and `?playbackPath=`; a link to the view must not aim it
+  elsewhere. Every response forbids framing by any page (`frame-ancestors 'none'`,
+  X-Frame-Options) and connections to any server but the view's (`connect-src`), and
+  sends no Referer.
 * **Host and Origin**, before the upgrade (403 otherwise): exactly one Host, one of the
   view's own names (127.0.0.1 / localhost / [::1] on a loopback bind: no DNS rebinding;
   any name on 0.0.0.0), and an Origin, when there is one, equal to `http://<Host>` (a web
@@ -26,8 +32,10 @@ does not exist raises inside it). The gate puts three checks in front of it:
 The hook: `start_server()` replaces `websockets.asyncio.server.serve` only while the
 ViserServer is being constructed (under a lock) and wraps viser's own call (its handler
 lives in a `viser.` module): the HTTP/handshake hook, the connection handler (a proxy
-whose `recv()` filters) and a 1 MiB message limit. If viser stops calling `serve` that
-way the gate is not installed and `start_server()` raises: it fails closed. Sessions are
+whose `recv()` filters) and a 64 KiB message limit (a frame over MAX_FRAME, 16 KiB, is
+dropped before it is decoded: decoding holds the GIL the flight loop needs). If viser
+stops calling `serve` that way the gate is not installed and `start_server()` raises: it
+fails closed. Sessions are
 linked to viser's client ids through a ContextVar that viser's async connect callback
 inherits; a client that cannot be linked is treated as unauthorised. Tested against viser
 1.1.1 and websockets 16 (tests/test_web_security.py is the canary for an upgrade).
@@ -138,11 +146,13 @@ def _uuid(handle) -> str:
     return handle._impl.uuid  # viser's id of the element on the wire (private, stable)
 
 
+MAX_FRAME = 16 << 10  # bytes: a browser's camera or GUI message is well under 1 KiB
+
 class ViewGate:
     """The checks in front of one viser server (see the module doc)."""
 
     def __init__(self, bind_host: str, token: str | None = None, *,
-                 allow_missing_origin: bool = True, max_message_size: int = 1 << 20) -> None:
+                 allow_missing_origin: bool = True, max_message_size: int = 1 << 16) -> None:
         self.bind_host = bind_host
         self.token = token or secrets.token_urlsafe(32)
         # the cookie carries a digest of the token: always cookie-safe, whatever --token is
@@ -252,6 +262,13 @@ class ViewGate:
                 own = self._own_hosts(connection.local_address[1])
                 if len(hosts) != 1 or (own is not None and hosts[0].lower() not in own):
                     return self._refuse(connection, "host")
+                # viser's page obeys its address: ?websocket= connects it to any server
+                # (which may send it script to run) and ?playbackPath= loads any file of
+                # messages. A link to our own address must not do that: only ?token=.
+                query = urllib.parse.parse_qs(urllib.parse.urlsplit(request.path).query,
+                                              keep_blank_values=True)
+                if set(query) - {"token"}:
+                    return self._refuse(connection, "query")
                 if "websocket" in request.headers.get("Upgrade", "").lower():
                     origins = request.headers.get_all("Origin")
                     if len(origins) > 1 or (not origins and not self.allow_missing_origin):
@@ -266,6 +283,15 @@ class ViewGate:
                     connection._swarmcap_authorised = self._token_ok(request)
                     return inner(connection, request) if inner is not None else None
                 response = inner(connection, request) if inner is not None else None
+                if response is not None:
+                    # the page talks to its own server only, is framed by no other page
+                    # (cookies are not scoped by port) and sends no Referer with the token
+                    host = hosts[0]
+                    response.headers["Content-Security-Policy"] = (
+                        f"connect-src 'self' ws://{host} blob: data:; frame-ancestors 'none'")
+                    response.headers["X-Frame-Options"] = "DENY"
+                    response.headers["Referrer-Policy"] = "no-referrer"
+                    response.headers["X-Content-Type-Options"] = "nosniff"
                 if response is not None and response.status_code == 200 \
                         and self._token_ok(request):
                     response.headers["Set-Cookie"] = (f"{self.cookie_name}={self._cookie_value}; "
@@ -352,6 +378,8 @@ class ViewGate:
         """None: pass the frame on to viser; else why it is dropped."""
         if not isinstance(raw, bytes | bytearray):
             return "text frame"
+        if len(raw) > MAX_FRAME:  # not decoded: a big frame would hold the GIL for long
+            return "too long"
         try:
             msg = msgspec.msgpack.decode(raw)
         except Exception:  # noqa: BLE001

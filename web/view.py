@@ -595,17 +595,19 @@ class LiveView:
             ph = None if (is_target or r is None) else int(r.out.phase[i])
             d = "" if is_target or tgt is None else f"{np.linalg.norm(v.position - tgt):.1f}"
             phase = "target" if is_target else PHASE_NAMES[ph] if ph is not None else "-"
+            # names and modes come from the configuration or a recording: text, not HTML
+            name, vmode = html.escape(v.name), html.escape(str(v.mode))
             if math.isfinite(v.age):
                 rows.append(
-                    f'<tr data-vehicle="{v.name}"><td>{v.name}</td>'
+                    f'<tr data-vehicle="{name}"><td>{name}</td>'
                     f'<td>{"yes" if v.connected else "NO"}</td>'
-                    f'<td class="mode">{v.mode}</td>'
+                    f'<td class="mode">{vmode}</td>'
                     f'<td>{"armed" if v.armed else "disarmed"}</td>'
                     f"<td>{v.battery:.0%}</td><td>{v.age:.2f}</td><td>{d}</td>"
                     f"<td>{phase}</td></tr>")
             else:
-                rows.append(f'<tr data-vehicle="{v.name}"><td>{v.name}</td><td>NO</td>'
-                            f'<td class="mode">{v.mode}</td>' + "<td>-</td>" * 5 + "</tr>")
+                rows.append(f'<tr data-vehicle="{name}"><td>{name}</td><td>NO</td>'
+                            f'<td class="mode">{vmode}</td>' + "<td>-</td>" * 5 + "</tr>")
         table = ('<table style="font-size:0.8em;width:100%" class="vehicles"><tr><th>name</th>'
                  "<th>link</th><th>mode</th><th>arm</th><th>batt</th><th>age s</th>"
                  "<th>d tgt m</th><th>phase</th></tr>" + "".join(rows) + "</table>")
@@ -615,13 +617,14 @@ class LiveView:
             t, cap = 0.0, "not captured"
         else:
             phases = " ".join(
-                f'<span style="color:{_hex(scene.PHASE_COLOURS[int(p)])}">{c}: '
+                f'<span style="color:{_hex(scene.PHASE_COLOURS[int(p)])}">{html.escape(c)}: '
                 f"{PHASE_NAMES[int(p)]}</span>" for c, p in zip(r.captures, r.out.phase,
                                                                 strict=True))
             t = r.t
             cap = (f"<b>captured</b> at {r.out.capture_time:.1f} s" if r.out.captured
                    else "not captured")
-        mission = (f'<div class="mission"><p>mode <b class="flight-mode">{mode or "-"}</b> '
+        mission = (f'<div class="mission"><p>mode <b class="flight-mode">'
+                   f'{html.escape(str(mode or "-"))}</b> '
                    f"&middot; t = {t:.1f} s &middot; {cap}</p><p>{phases}</p></div>")
         self._set_html("mission", self._mission_h, mission)
         events = (self.timeline.events_until() if self.timeline is not None

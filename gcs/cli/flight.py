@@ -100,6 +100,24 @@ def _bad(args: argparse.Namespace) -> str | None:
     return None
 
 
+def redacted(argv: list[str]) -> list[str]:
+    """The command line as recorded: a --token's value (the view's secret; recordings are
+    shared) replaced by ***."""
+    out, hide = [], False
+    for a in argv:
+        if hide:
+            out.append("***")
+            hide = False
+        elif a == "--token":
+            out.append(a)
+            hide = True
+        elif a.startswith("--token="):
+            out.append("--token=***")
+        else:
+            out.append(a)
+    return out
+
+
 def _options(args: argparse.Namespace, kind: str, **kw):
     from gcs.cli.run import FlyOptions, ViewOptions
     from gcs.log.writer import default_path
@@ -108,7 +126,7 @@ def _options(args: argparse.Namespace, kind: str, **kw):
     view = None if args.headless else ViewOptions(args.host, args.port,
                                                   args.allow_remote_control, args.token)
     return FlyOptions(duration=args.duration, view=view, exclude=tuple(args.exclude),
-                      record=record, command=" ".join(["swarmcap"] + sys.argv[1:]),
+                      record=record, command=" ".join(["swarmcap"] + redacted(sys.argv[1:])),
                       status_every=0.0 if args.headless else 2.0, **kw)
 
 
