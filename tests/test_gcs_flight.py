@@ -468,3 +468,81 @@ def test_a_swarm_in_its_own_process_flies_and_ends_with_its_parent():
             assert str(s.getsockname()[1]) in str(e) or "in use" in str(e), e
         else:
             raise AssertionError("a taken port did not raise OSError")
+
+
+def test_a_vehicle_deaf_to_hold_is_stopped_and_a_resume_cannot_restart_the_ending():
+    """Hold all while the swarm pursues at speed, c1 deaf to commands: it cannot switch to
+    Hold, but MAVSDK repeats the last setpoint to a vehicle left in Offboard, so it must
+    be zero, not its mission speed. Once the safe ending began, resume is refused, and a
+    signal lands a landing the operator held."""
+    cfg, specs = sim_layout(1, ports=free_udp_ports(2))
+
+    async def go(swarm):
+        instances, links, flight, watch = await airborne(cfg)
+        try:
+            await flight.fly(1.5)  # pursuit: several m/s
+            c1 = links["c1"]
+            assert np.linalg.norm(c1.velocity[:2]) > 1.0
+            swarm.call(lambda: swarm.vehicle(c1.cfg.system_id).set_faults(deaf_commands=True))
+            await flight.hold_all()
+            assert flight.mode == Mode.HOLDING
+            await flight.fly(2.5)  # holding: the tick sends nothing
+            assert np.linalg.norm(c1.velocity) < 0.3, c1.velocity
+            assert c1.flight_mode_name() == "OFFBOARD"  # it never heard the hold
+            assert any("refused hold" in n for n in flight._notes["c1"])
+            swarm.call(lambda: swarm.vehicle(c1.cfg.system_id).set_faults(deaf_commands=False))
+            ending = asyncio.get_running_loop().create_task(flight.safe_ending())
+            await asyncio.sleep(1.0)
+            await flight.hold_all()  # the operator holds the landing ...
+            await flight.resume()  # ... and cannot resume a flight that is ending
+            assert flight.mode == Mode.HOLDING
+            assert any("resume: refused" in t and "ending" in t for t in watch.texts())
+            flight.signal("SIGINT")  # held while ending: lands them again
+            await asyncio.wait_for(ending, 60.0)
+            assert {o.name: o.state for o in flight.outcomes} == {
+                "c1": "landed", "target": "landed"}, flight.outcomes
+        finally:
+            flight.close()
+            await close_all(instances, links)
+
+    with SimSwarm(specs) as swarm:
+        asyncio.run(go(swarm))
+
+
+def test_a_signal_just_after_the_take_off_command_lands_the_climbing_vehicles():
+    """PX4 (its EXTENDED_SYS_STATE behind) can report the ground while a vehicle lifts
+    off, and refuses to disarm it: the safe ending must land it, not leave it hovering at
+    take-off altitude."""
+    from mavsdk.plugins.telemetry import LandedState
+
+    cfg, specs = sim_layout(1, ports=free_udp_ports(2))
+
+    async def go():
+        instances, links = await connect(cfg)
+        flight = Flight(cfg, links, log=None)
+        try:
+            assert await flight.preflight(20.0) == []
+            await flight.arm()
+            climb = asyncio.get_running_loop().create_task(flight.takeoff())
+            c1 = links["c1"]
+            z0 = float(c1.position[2])
+            deadline = time.monotonic() + 10.0
+            while c1.position[2] < z0 + 1.0 and time.monotonic() < deadline:
+                await asyncio.sleep(0.01)
+            assert c1.position[2] >= z0 + 1.0  # climbing
+            flight.signal("SIGTERM")
+            climb.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await climb
+            for v in links.values():  # the report of the ground, late
+                v.landed_state = LandedState.ON_GROUND
+            await flight.safe_ending()
+            states = {o.name: o.state for o in flight.outcomes}
+            assert set(states.values()) <= {"landed", "disarmed"}, flight.outcomes
+            assert all(not v.armed for v in links.values())
+        finally:
+            flight.close()
+            await close_all(instances, links)
+
+    with SimSwarm(specs):
+        asyncio.run(go())

@@ -7,8 +7,8 @@
 refused or unanswered command, the operator, a signal) moves every airborne vehicle to
 the safe ending: each is told to land; one that refuses keeps getting zero-velocity
 setpoints while land is retried, then hold; one that refuses both is handed to its own
-offboard-loss failsafe (pre-flight checked it lands) by stopping its setpoints, and
-watched down. Each vehicle's outcome (gcs.flight.outcome) says how it ended. The
+offboard-loss failsafe (pre-flight checked it is Land, Return or Hold) by stopping its
+setpoints, and watched down. Each vehicle's outcome (gcs.flight.outcome) says how it ended. The
 watchdog (gcs.flight.watchdog) guards every stage in which MAVSDK streams a setpoint.
 Take-off is judged as PX4 judges it: in the air, PX4's Takeoff done (it switched to
 Hold), and the altitude above home (where it armed) within 0.8 m of the target.
@@ -92,6 +92,7 @@ class Flight:
         self._abort = asyncio.Event()
         self._abort_reason = ""
         self._signals = 0
+        self._ending = False  # the safe ending has begun: nothing resumes the mission
         self._took_off: set[str] = set()
         self._home_d: dict[str, float] = {}  # local down where each vehicle armed
         self._notes: dict[str, list[str]] = {v.name: [] for v in self._flown()}
@@ -210,6 +211,16 @@ class Flight:
         with contextlib.suppress(CommandError):
             await coro
 
+    def _stop_all(self, flown) -> None:
+        """A zero velocity setpoint to each (MAVSDK repeats the last setpoint at 20 Hz to a
+        vehicle that stays in Offboard: a vehicle that does not obey a mode command must
+        not go on at its mission speed). A link that cannot take it is named."""
+        for v in flown:
+            try:
+                v.send_velocity(np.zeros(3))
+            except Exception as e:  # noqa: BLE001 (every other vehicle still gets its zero)
+                self.event("fault", f"{v.name}: zero velocity not sent ({e})")
+
     async def _retry(self, call, attempts: int = 3, delay: float = 0.3):
         """A command retried on failure (lossy links, PX4's mode-change latency)."""
         for i in range(attempts):
@@ -294,8 +305,13 @@ class Flight:
 
     def signal(self, name: str) -> None:
         """SIGINT / SIGTERM: land all; a second one reports what is still flying and
-        keeps landing (never an exception)."""
+        keeps landing, or lands again a landing the operator held (never an exception)."""
         self._signals += 1
+        if self._ending and self.mode == Mode.HOLDING:
+            # the operator held the landing: a signal lands them again
+            self.event("operator", f"{name}: the landing was held: landing all again")
+            self._spawn(self.land_all())
+            return
         if self._signals == 1:
             self.event("operator", f"{name}: landing all")
             self.machine.to(Mode.LANDING)
@@ -484,7 +500,8 @@ class Flight:
         """Prime zero setpoints (PX4 refuses offboard without a recent one), then start;
         the watchdog guards from the first setpoint on."""
         self._running()
-        self.machine.to(Mode.OFFBOARD)
+        if not self.machine.to(Mode.OFFBOARD):  # held (the operator) during the take-off
+            raise FlightError(f"offboard not started: the flight is {self.mode}")
         flown = self._flown(faulted=False)
         self.watchdog.start()
         t_end = time.monotonic() + PRIME
@@ -492,6 +509,8 @@ class Flight:
             for v in flown:
                 v.send_velocity(np.zeros(3))
             await asyncio.sleep(0.05)
+        if self.mode != Mode.OFFBOARD:  # held while priming (the operator, the watchdog)
+            raise FlightError(f"offboard not started: the flight is {self.mode}")
         results = await asyncio.gather(*(self._retry(v.start_offboard) for v in flown),
                                        return_exceptions=True)
         bad = [r for r in results if isinstance(r, Exception)]
@@ -579,25 +598,27 @@ class Flight:
         if mode in (Mode.LANDING, Mode.RETURNING, Mode.KILLED):
             self.abort(text)
         flown = self._flown(faulted=command in ("land", "kill"))
+        self._stop_all(flown)  # the tick sends nothing from here on
         if command == "kill":
             for v in flown:
                 self.note(v.name, "killed by the operator")
-            calls = [v.kill() for v in flown]
-        else:
-            calls = [self._retry(getattr(v, command)) for v in flown]
+        calls = [self._retry(getattr(v, command)) for v in flown]
         for v, r in zip(flown, await asyncio.gather(*calls, return_exceptions=True),
                         strict=True):
             if isinstance(r, Exception):
                 self.event("fault", f"{text}: {v.name}: {r}")
+                if command == "hold":
+                    self.note(v.name, "refused hold: kept in Offboard at zero velocity")
 
     async def hold_all(self) -> None:
         await self._all(Mode.HOLDING, "hold all", "hold")
 
     async def resume(self) -> None:
         """Offboard again after a hold in the mission."""
-        if self.mode != Mode.HOLDING or not self.started:
+        if self.mode != Mode.HOLDING or not self.started or self._ending:
             self.event("operator", f"resume: refused in mode {self.mode}"
-                       + ("" if self.started else " (the mission has not started)"))
+                       + ("" if self.started else " (the mission has not started)")
+                       + (" (the flight is ending)" if self._ending else ""))
             return
         self.event("operator", "resume")
         self.watchdog_hold = None
@@ -630,13 +651,23 @@ class Flight:
     async def safe_ending(self) -> None:
         """Land every vehicle we fly, escalating for any that refuses; then the outcomes."""
         self._running()
+        self._ending = True
         if self.mode not in (Mode.LANDING, Mode.RETURNING, Mode.KILLED, Mode.DONE):
             why = self.failure or ("mission over" if self.started else "not started")
             self.machine.to(Mode.LANDING)
             if any(v.armed for v in self._flown()):
                 self.event("operator", f"landing all ({why})")
         flown = self._flown()
-        await asyncio.gather(*(self._end(v) for v in flown), return_exceptions=True)
+        if self.mode != Mode.DONE:
+            self._stop_all([v for v in flown if v.armed and not self._silent(v)])
+        ends = await asyncio.gather(*(self._end(v) for v in flown), return_exceptions=True)
+        for v, r in zip(flown, ends, strict=True):
+            if isinstance(r, Exception):  # its escalation broke off: say so, hand it over
+                self.event("fault", f"{v.name}: safe ending failed ({r!r})")
+                self.note(v.name, f"safe ending failed ({type(r).__name__}): setpoints "
+                          "stopped, left to PX4's failsafe")
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(v.stop_offboard(), 5.0)
         self.outcomes = [self._outcome(v) for v in flown]
         self.machine.to(Mode.DONE)
         for o in self.outcomes:
@@ -648,8 +679,10 @@ class Flight:
     async def _end(self, v) -> None:
         timeout = self.cfg.flight.landing_timeout
         if self.mode == Mode.KILLED:
-            await self._until(lambda: not v.armed, 5.0)
-            return
+            if await self._until(lambda: not v.armed, 5.0):
+                return
+            self.note(v.name, "did not stop its motors: landed as any other")
+            self.event("safety", f"{v.name} is still armed after KILL ALL: landing it")
         if self._silent(v):
             self._left.add(v.name)
             self.note(v.name, "silent: left to its own failsafe; land sent in case it hears")
@@ -660,8 +693,11 @@ class Flight:
         if not v.in_air:
             with contextlib.suppress(CommandError):
                 await v.disarm()
-            await self._until(lambda: not v.armed, 5.0)
-            return
+            if await self._until(lambda: not v.armed, 5.0):
+                return
+            # PX4 refused: it is lifting off (a take-off just sent; PX4 reports the
+            # ground until it is up), so it is landed like any vehicle in the air
+            self.note(v.name, "refused disarm on the ground (taking off): landing it")
         if self.mode == Mode.RETURNING and v.flight_mode_name() == "RETURN_TO_LAUNCH":
             if await self._until(lambda: not v.armed or self._silent(v), timeout):
                 return
@@ -693,7 +729,7 @@ class Flight:
                         await asyncio.sleep(2.0)
                     return False
         self.event("safety", f"{v.name} refuses land and hold: stopping its setpoints, so "
-                   "PX4's offboard-loss failsafe (checked at pre-flight) lands it")
+                   "PX4's offboard-loss failsafe (pre-flight: Land, Return or Hold) takes it")
         self.note(v.name, "refused land and hold: handed to PX4's offboard-loss failsafe")
         with contextlib.suppress(CommandError):
             await v.stop_offboard()
@@ -715,7 +751,7 @@ class Flight:
                 why = f"still {v.flight_mode_name()}"
             except CommandError as e:
                 why = str(e)
-            v.send_velocity(np.zeros(3))
+            self._stop_all([v])
             if not quiet:
                 self.event("safety", f"{v.name} refuses land (try {i + 1} of {tries}: "
                            f"{why}); zero velocity, retrying")
