@@ -4,8 +4,9 @@ MAVSDK re-sends the last offboard setpoint by itself (20 Hz), so a stalled event
 control loop would fly the vehicles on at their last velocity. From the first setpoint
 to the end of the flight the ground station beats (`beat()`: every control tick while
 flying, a heartbeat task otherwise); when no beat came for `timeout`, this thread, outside
-the event loop, sends every vehicle still in Offboard a zero setpoint and PX4's Hold, and
-repeats the hold for any that stays in Offboard. It reports through `on_stall(stale)` and
+the event loop, stops every vehicle's setpoint stream that is still in Offboard and asks
+for PX4's Hold (MAVSDK's offboard stop; one that does not hear it meets its offboard-loss
+failsafe), and repeats that for any that stays in Offboard. It reports through `on_stall(stale)` and
 `on_error(name, error)`, which run on the watchdog thread (the flight hands them to its
 event loop thread-safely). A beat after a stall re-arms it; a beat that ends a silence
 longer than `timeout` before the thread noticed is a stall too.
