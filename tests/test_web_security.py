@@ -263,6 +263,40 @@ def test_the_page_obeys_only_its_own_address_and_big_frames_are_not_decoded():
     asyncio.run(go())
 
 
+def test_a_flood_of_frames_or_connections_is_cut_off():
+    from web.gate import RATE_CLOSE
+
+    flight = StandIn()
+
+    async def go() -> None:
+        view = LiveView(SETUP, control=flight, port=free_port())
+        view.start()
+        view.gate.max_connections = 3
+        port = view.server.get_port()
+        own, ws, token = f"http://127.0.0.1:{port}", f"ws://127.0.0.1:{port}/", view.token
+        try:
+            async with Probe(ws + f"?token={token}", origin=own) as a:
+                assert await a.wait_for(lambda: set(LABELS) <= set(a.gui()))
+                with contextlib.suppress(websockets.exceptions.ConnectionClosed):
+                    for _ in range(RATE_CLOSE + 600):
+                        await a.send({"type": "NoSuchMessage"})
+                    await asyncio.sleep(1.0)
+                    await a.send({"type": "NoSuchMessage"})
+                assert await a.wait_for(lambda: not a.open)
+                assert view.gate.dropped["rate"] >= RATE_CLOSE
+            async with Probe(ws) as b, Probe(ws) as c, Probe(ws) as d:
+                for p in (b, c, d):
+                    assert await p.wait_for(lambda p=p: read_only(p))
+                assert await refused(ws) == 503  # a fourth at once
+            async with Probe(ws + f"?token={token}", origin=own) as e:  # one closed: room
+                assert await e.wait_for(lambda: set(LABELS) <= set(e.gui()))
+            assert flight.calls == []
+        finally:
+            view.stop()
+
+    asyncio.run(go())
+
+
 def test_drops_are_reported_at_most_every_two_seconds():
     flight = StandIn()
     view = LiveView(SETUP, control=flight)

@@ -21,6 +21,9 @@ does not exist raises inside it). The gate puts three checks in front of it:
   page from another site or another local port is refused even with the cookie, which
   browsers do not scope by port). No Origin is a non-browser client: read-only without
   the token. The subprotocol must be viser's own version.
+* **Few, slow connections**: at most MAX_CONNECTIONS websockets at once (503 beyond);
+  a session sending more than RATE_PER_S frames a second (RATE_BURST at once) has the
+  excess dropped undecoded, and is closed after RATE_CLOSE such frames.
 * **Every incoming frame** is decoded and checked before viser sees it: a well-formed
   camera message from anyone (viser needs it to register the client); a `GuiUpdateMessage`
   only from an authorised session, only `{"value": v}`, only to a control registered with
@@ -61,6 +64,7 @@ import ipaddress
 import math
 import secrets
 import threading
+import time
 import urllib.parse
 from collections.abc import Callable
 from typing import Any
@@ -102,6 +106,15 @@ def choice(options) -> Callable[[Any], bool]:
     return lambda v: isinstance(v, str) and v in options
 
 
+MAX_FRAME = 16 << 10  # bytes: a browser's camera or GUI message is well under 1 KiB
+# A browser sends a camera or GUI message per animation frame while dragging (~60/s): more
+# than RATE_PER_S (RATE_BURST at once) is dropped undecoded, and a connection that keeps
+# it up for RATE_CLOSE frames is closed. At most MAX_CONNECTIONS at once (viser encodes
+# the scene for each).
+RATE_PER_S, RATE_BURST, RATE_CLOSE = 120.0, 240, 2000
+MAX_CONNECTIONS = 32
+
+
 @dataclasses.dataclass
 class _Control:
     handle: Any  # a viser GUI input handle
@@ -125,6 +138,9 @@ class Session:
     controls: dict[str, _Control] = dataclasses.field(default_factory=dict)
     dropped: int = 0
     closed: bool = False
+    budget: float = float(RATE_BURST)  # frames it may send now (a token bucket)
+    t_budget: float = dataclasses.field(default_factory=time.monotonic)
+    over_rate: int = 0  # frames dropped for the rate
 
 
 @contextlib.contextmanager
@@ -146,7 +162,6 @@ def _uuid(handle) -> str:
     return handle._impl.uuid  # viser's id of the element on the wire (private, stable)
 
 
-MAX_FRAME = 16 << 10  # bytes: a browser's camera or GUI message is well under 1 KiB
 
 class ViewGate:
     """The checks in front of one viser server (see the module doc)."""
@@ -163,6 +178,8 @@ class ViewGate:
         self.refused: collections.Counter[str] = collections.Counter()  # requests, by reason
         self._lock = threading.Lock()
         self._n = 0
+        self._open = 0  # websocket connections open now
+        self.max_connections = MAX_CONNECTIONS
         self._sessions: dict[int, Session] = {}  # viser client id -> session
         self._connect_cbs: list[Callable[[Any, Session | None], Any]] = []
         self._installed = False
@@ -270,6 +287,11 @@ class ViewGate:
                 if set(query) - {"token"}:
                     return self._refuse(connection, "query")
                 if "websocket" in request.headers.get("Upgrade", "").lower():
+                    with self._lock:
+                        full = self._open >= self.max_connections
+                    if full:
+                        return self._refuse(connection, "too many connections",
+                                            http.HTTPStatus.SERVICE_UNAVAILABLE)
                     origins = request.headers.get_all("Origin")
                     if len(origins) > 1 or (not origins and not self.allow_missing_origin):
                         return self._refuse(connection, "origin")
@@ -310,6 +332,7 @@ class ViewGate:
         async def handler(connection) -> None:
             with self._lock:
                 self._n += 1
+                self._open += 1
                 n = self._n
             session = Session(n, bool(getattr(connection, "_swarmcap_authorised", False)),
                               connection.request.headers.get("Origin"),
@@ -319,6 +342,8 @@ class ViewGate:
                 await inner(_FilteredConnection(connection, self, session))
             finally:
                 session.closed = True
+                with self._lock:
+                    self._open -= 1
 
         return handler
 
@@ -376,6 +401,13 @@ class ViewGate:
 
     def _check(self, session: Session, raw) -> str | None:
         """None: pass the frame on to viser; else why it is dropped."""
+        now = time.monotonic()
+        session.budget = min(RATE_BURST, session.budget + (now - session.t_budget) * RATE_PER_S)
+        session.t_budget = now
+        if session.budget < 1.0:
+            session.over_rate += 1
+            return "rate"
+        session.budget -= 1.0
         if not isinstance(raw, bytes | bytearray):
             return "text frame"
         if len(raw) > MAX_FRAME:  # not decoded: a big frame would hold the GIL for long
@@ -472,6 +504,8 @@ class _FilteredConnection:
             if reason is None:
                 return raw
             self._gate._drop(self._session, reason)
+            if self._session.over_rate >= RATE_CLOSE:
+                await self._connection.close(1008, "too many messages")
             await asyncio.sleep(0)  # a flood of dropped frames must not starve the loop
 
     def __aiter__(self):
