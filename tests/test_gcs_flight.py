@@ -546,3 +546,51 @@ def test_a_signal_just_after_the_take_off_command_lands_the_climbing_vehicles():
 
     with SimSwarm(specs):
         asyncio.run(go())
+
+
+def test_an_observer_that_raises_stops_neither_the_heartbeat_nor_the_events():
+    """A broken observer (a bug, a full disk) is a fault event, once; the others go on
+    hearing, and the heartbeat keeps beating the watchdog."""
+    from types import SimpleNamespace
+
+    from gcs.flight.tick import Observer
+
+    cfg, _ = sim_layout(1, ports=[1, 2])
+    sample = SimpleNamespace(name="x")
+    links = {v.name: SimpleNamespace(name=v.name, sample=lambda now: sample,
+                                     flight_mode_name=lambda: "HOLD") for v in cfg.vehicles}
+    flight = Flight(cfg, links, log=None)
+
+    class Broken(Observer):
+        def on_event(self, e):
+            raise OSError("disk full")
+
+        def on_status(self, mode, vehicles):
+            raise RuntimeError("bug")
+
+    class Counting(Observer):
+        def __init__(self):
+            self.events, self.status = [], 0
+
+        def on_event(self, e):
+            self.events.append(e.text)
+
+        def on_status(self, mode, vehicles):
+            self.status += 1
+
+    good = Counting()
+    flight.observe(Broken())
+    flight.observe(good)
+
+    async def go():
+        flight._running()
+        flight.event("operator", "one")
+        flight.event("operator", "two")
+        await asyncio.sleep(0.5)
+        assert not flight._beat.done()  # the heartbeat lives
+        flight.close()
+
+    asyncio.run(go())
+    faults = [t for t in good.events if "failed" in t]
+    assert len(faults) == 2, good.events  # on_event and on_status, once each
+    assert "one" in good.events and "two" in good.events and good.status >= 3

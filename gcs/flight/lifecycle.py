@@ -98,6 +98,7 @@ class Flight:
         self._notes: dict[str, list[str]] = {v.name: [] for v in self._flown()}
         self._left: set[str] = set()  # out of our reach at the end
         self._tasks: set[asyncio.Task] = set()
+        self._failed_observers: set[tuple[int, str]] = set()  # reported once each
         self._in_control = False
         self._px4_mode: dict[str, str] | None = {}
         self.summary_extra: dict[str, Any] = {}  # what others add (the mocap's figures)
@@ -111,11 +112,24 @@ class Flight:
         """Log (unless quiet), keep and publish an event."""
         e = Event(time.monotonic() - self._t0, kind, text)
         self.events.append(e)
-        for o in self.observers:
-            o.on_event(e)
+        self._notify("on_event", e)
         if self.log and not quiet:
             self.log(f"[{e.t:7.2f} s] {kind}: {text}")
         return e
+
+    def _notify(self, method: str, *args) -> None:
+        """Every observer's `method`: one that raises (a bug, a full disk) must not stop
+        the control loop, the heartbeat or the safe ending; its failure is a fault event,
+        once per observer and method."""
+        for o in self.observers:
+            try:
+                getattr(o, method)(*args)
+            except Exception as e:  # noqa: BLE001
+                key = (id(o), method)
+                if key not in self._failed_observers:
+                    self._failed_observers.add(key)
+                    self.event("fault", f"{type(o).__name__}.{method} failed ({e!r}); the "
+                               "flight goes on (further failures not reported)")
 
     @property
     def mode(self) -> Mode:
@@ -339,9 +353,15 @@ class Flight:
                 now = time.monotonic()
                 if now - last >= STATUS_EVERY:
                     last = now
-                    samples = tuple(v.sample(now) for v in self.captures + [self.target])
-                    for o in self.observers:
-                        o.on_status(str(self.mode), samples)
+                    try:
+                        samples = tuple(v.sample(now) for v in self.captures + [self.target])
+                    except Exception as e:  # noqa: BLE001 (the beat above must go on)
+                        samples = None
+                        if (0, "sample") not in self._failed_observers:
+                            self._failed_observers.add((0, "sample"))
+                            self.event("fault", f"status sample failed ({e!r})")
+                    if samples is not None:
+                        self._notify("on_status", str(self.mode), samples)
             await asyncio.sleep(HEARTBEAT)
 
     def _px4_modes(self) -> None:
@@ -541,8 +561,7 @@ class Flight:
                     (self.stats.lateness[-1], self.stats.overruns))
                 self.stats.compute.append(rec.compute)
                 self.stats.telemetry_age.append(rec.telemetry_age)
-                for o in self.observers:
-                    o.on_tick(rec)
+                self._notify("on_tick", rec)
                 if every and k % every == 0 and self.log:
                     self.log(self.status_line(rec))
                 if (self._abort.is_set()
