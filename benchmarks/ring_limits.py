@@ -29,17 +29,15 @@ import numpy as np
 from mission.capture import gap_error
 from mission.evader import evader_command, initial_state, target_kernel, waypoint_array
 from mission.methods import variant_params
-from mission.sim import SimOptions, run_episode
-from mission.vehicle import N_STATE, P_A_H_MAX, P_V_H_MAX, vehicle_init_state, vehicle_step
+from mission.sim import SimOptions, run_episode, target_vehicle
+from mission.vehicle import N_STATE, vehicle_init_state, vehicle_step
 
 
 def still_ring(lag: float, seconds: float = 60.0) -> tuple[float, float]:
     """(RMS offset m, gap-fail share) of the fleeing target inside a still ring of 4."""
     p = variant_params("swarmcap", {"target": {"strategy": "flee"}}).sized_for(4)
     kp, tk = p.kernel(), target_kernel(p.target)
-    tvp = p.vehicle.variant(lag=lag).packed()
-    tvp[P_A_H_MAX] = min(tvp[P_A_H_MAX], p.target.a_max)
-    tvp[P_V_H_MAX] = p.target.v_max
+    tvp = target_vehicle(p.vehicle.variant(lag=lag).packed(), p.target)
     r_l = p.pipeline.r_l
     ang = np.arange(4) * math.pi / 2 + 0.3
     ring = np.stack([[r_l * math.cos(a), r_l * math.sin(a), 2.0] for a in ang])

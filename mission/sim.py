@@ -410,6 +410,15 @@ def run_episode_kernel(kp, tk, vp, tvp, mvp, waypoints, pos0, tpos0, seed, t_max
     return n_rec
 
 
+def target_vehicle(vp: np.ndarray, target) -> np.ndarray:
+    """The packed vehicle the target flies: the same response, within its own capability
+    (TargetParams a_max and v_max)."""
+    tvp = vp.copy()
+    tvp[P_A_H_MAX] = min(vp[P_A_H_MAX], target.a_max)
+    tvp[P_V_H_MAX] = target.v_max
+    return tvp
+
+
 def run_episode(params: MissionParams, n: int, seed: int,
                 options: SimOptions | None = None) -> EpisodeResult:
     """Simulate one episode of `n` capture UAVs against one target."""
@@ -424,9 +433,7 @@ def run_episode(params: MissionParams, n: int, seed: int,
     kp = params.kernel()
     tk = target_kernel(params.target)
     vp = opt.vehicle.packed()
-    tvp = vp.copy()
-    tvp[P_A_H_MAX] = min(vp[P_A_H_MAX], params.target.a_max)
-    tvp[P_V_H_MAX] = params.target.v_max
+    tvp = target_vehicle(vp, params.target)
     mvp = params.vehicle.packed()
     pos0, tpos0 = scenario(seed, n, params, opt.min_spacing)
     t_max = opt.timeout if opt.timeout is not None else params.capture.timeout
