@@ -284,11 +284,19 @@ def test_a_flood_of_frames_or_connections_is_cut_off():
                     await a.send({"type": "NoSuchMessage"})
                 assert await a.wait_for(lambda: not a.open)
                 assert view.gate.dropped["rate"] >= RATE_CLOSE
+
+            async def closed(below: int) -> None:  # the server sees a close a moment later
+                deadline = time.monotonic() + 5.0
+                while view.gate._open >= below and time.monotonic() < deadline:
+                    await asyncio.sleep(0.05)
+
+            await closed(1)
             async with Probe(ws) as b, Probe(ws) as c, Probe(ws) as d:
                 for p in (b, c, d):
                     assert await p.wait_for(lambda p=p: read_only(p))
                 assert await refused(ws) == 503  # a fourth at once
-            async with Probe(ws + f"?token={token}", origin=own) as e:  # one closed: room
+            await closed(3)
+            async with Probe(ws + f"?token={token}", origin=own) as e:  # closed: room
                 assert await e.wait_for(lambda: set(LABELS) <= set(e.gui()))
             assert flight.calls == []
         finally:
