@@ -31,7 +31,8 @@ def ring_positions(n: int, r: float, centre=(0.0, 0.0, 2.0), phase: float = 0.0)
 @pytest.fixture(scope="session")
 def recorded_flight(tmp_path_factory) -> tuple[Path, dict]:
     """(path, summary) of one recorded flight: `gcs.cli.run.fly` with 3 capture UAVs and the
-    target, simulated PX4 vehicles on free loopback ports, 14 s of mission (it captures)."""
+    target, simulated PX4 vehicles on free loopback ports, until the capture (about 10 s of
+    mission; up to 25 s, for a loaded machine: a CI run once took over 14 s)."""
     import asyncio
 
     from conftest_sitl import free_udp_ports
@@ -42,6 +43,7 @@ def recorded_flight(tmp_path_factory) -> tuple[Path, dict]:
     path = tmp_path_factory.mktemp("recording") / "flight.mcap"
     cfg, specs = sim_layout(3, ports=free_udp_ports(4))
     with SimSwarm(specs):
-        summary = asyncio.run(fly(cfg, FlyOptions(duration=14.0, record=path,
+        summary = asyncio.run(fly(cfg, FlyOptions(duration=25.0, stop_on_capture=True,
+                                                  record=path,
                                                   command="pytest"), log=None))
     return path, summary

@@ -88,7 +88,7 @@ def test_scene_draws_vehicles_ring_and_fence(recorded_flight):
     path, _ = recorded_flight
     with open(path, "rb") as f:
         scenes = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=[SCENE])]
-    assert len(scenes) > 50  # ~10 Hz over 14 s
+    assert len(scenes) > 50  # ~10 Hz over the ~10 s to the capture
     ids = {e["id"] for s in scenes for e in s["entities"]}
     assert {"vehicle/c1", "vehicle/target", "pipeline", "geofence"} <= ids
     last = {e["id"]: e for e in scenes[-1]["entities"]}

@@ -381,7 +381,7 @@ def test_report_is_registered():
 
 
 def test_report_of_a_recorded_flight(recorded_flight, tmp_path, capsys):
-    path, summary = recorded_flight  # tests/conftest.py: 3 capture UAVs, 14 s, captures
+    path, summary = recorded_flight  # tests/conftest.py: 3 capture UAVs, until the capture
     src = tmp_path / "flight.mcap"
     shutil.copy(path, src)
     code, out, err = _report(capsys, src)
@@ -407,7 +407,7 @@ def test_report_of_a_recorded_flight(recorded_flight, tmp_path, capsys):
     assert sum(m["events"].values()) == len(summary["events"])
     per = m["ring_wobble_rms_per_uav_m"]
     assert set(per) == {"c1", "c2", "c3"} and m["ring_wobble_rms_m"] == max(per.values())
-    # 14 s of flight, shorter than the window: each UAV's distance's std over the flight
+    # ~10 s of flight, shorter than the window: each UAV's distance's std over the flight
     rec = read_recording(path)
     dist = np.linalg.norm(rec.position[:, :3] - rec.position[:, 3:], axis=2)
     for i, c in enumerate(rec.captures):
