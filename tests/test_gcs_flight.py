@@ -41,10 +41,23 @@ def test_capture_link_loss_watchdog_and_land_all():
             assert flight.metrics.captured, flight.summary()
             assert flight.metrics.min_separation >= 2 * r_s
             # 2. Cut one capture vehicle's link: it leaves, the three re-form an even ring.
-            swarm.call(swarm.vehicle(links["c1"].cfg.system_id).cut_link)
-            await flight.fly(15.0)
+            # Its link comes back while PX4's failsafe lands it: it stays out (it used to
+            # rejoin, counted in the ring while descending in Land), an obstacle moving as
+            # its telemetry says, and is sent land again.
+            c1 = swarm.vehicle(links["c1"].cfg.system_id)
+            swarm.call(c1.cut_link)
+            await flight.fly(2.5)
+            assert not watch.last.active[0] and "c1" in flight.faulted
+            swarm.call(c1.restore_link)
+            await flight.fly(1.5)
+            r = watch.last
+            assert links["c1"].flight_mode == FlightMode.LAND, links["c1"].flight_mode_name()
+            assert np.allclose(r.velocities[0], r.vehicles[0].velocity)
+            assert r.velocities[0][2] < -0.2  # descending, and the mission is told so
+            await flight.fly(11.0)
             r = watch.last
             assert r.out.phase[0] == LOST and not r.active[0]
+            assert any("c1 is heard again" in t for t in watch.texts())
             three = np.array(r.positions[1:])
             assert gap_error(three, np.ones(3, bool), np.array(r.target_position)) < 0.2
             d = np.linalg.norm(three - r.target_position, axis=1)
@@ -66,12 +79,12 @@ def test_capture_link_loss_watchdog_and_land_all():
             assert all(v.flight_mode == FlightMode.HOLD for v in flown), [
                 (v.name, v.flight_mode_name()) for v in flown]
             assert flight.summary()["watchdog_hold_unresolved"].startswith("held at")
-            # 4. Land all reaches every vehicle still linked; c1 (silent) is left to its
-            # own failsafe and says so.
+            # 4. Land all reaches every vehicle (a vehicle silent to the end is left to its
+            # failsafe: tests/test_fault_matrix.py).
             await flight.land_all()
             await flight.safe_ending()
             states = {o.name: o.state for o in flight.outcomes}
-            assert states == {"c1": "left to failsafe", "c2": "landed", "c3": "landed",
+            assert states == {"c1": "landed", "c2": "landed", "c3": "landed",
                               "c4": "landed", "target": "landed"}, flight.outcomes
             summary = flight.summary()
             # The 1 s stall is an overrun; a loaded machine (the full suite) adds a few.

@@ -289,3 +289,22 @@ def test_late_telemetry_widens_the_separation_the_filter_keeps():
     late, k_late = step(p.telemetry_age + 0.25)
     assert k_fresh == 0 and k_late > 0
     assert late < fresh - 0.5, (late, fresh)  # opens instead of closing
+
+
+def test_a_vehicle_out_of_the_mission_is_an_obstacle_at_its_velocity():
+    """A vehicle the mission no longer steers (landing after a fault, heard again after a
+    silence) is still avoided, and where it goes counts: one descending onto a UAV's path
+    is given room that one standing still would not need."""
+    p = MissionParams()
+    tpos = np.array([0.0, 0.0, 3.0])
+
+    def command(obstacle_vel):
+        m = Mission(p, 2)
+        pos = np.array([[2.5, 0.0, 3.0], [2.5, 0.0, 3.9]])  # c2 0.9 m above c1
+        vel = np.array([[0.0, 0.0, 0.0], obstacle_vel])
+        out = m.step(0.0, pos, vel, tpos, np.zeros(3), active=np.array([True, False]))
+        return out.commands[0], out.filtered
+
+    still, _ = command([0.0, 0.0, 0.0])
+    down, filtered = command([0.0, 0.0, -1.5])  # PX4 landing it, fast
+    assert filtered > 0 and down[2] < still[2] - 0.2  # c1 makes way below it

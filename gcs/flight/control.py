@@ -2,9 +2,11 @@
 
 Observe: every capture vehicle's latest telemetry (world frame); a vehicle silent for
 `link_timeout`, without a position, excluded or taken out by a fault is inactive, and the
-mission re-assigns the rest. The target comes from its `TargetSource`
-(its own link, or the mocap's filter); a target silent for `link_timeout` is unknown and
-the capture UAVs hover (search) until it is back. Step: the one mission step
+mission re-assigns the rest. A silent one is out for good (it was sent land, and PX4's
+failsafe left Offboard); one out but heard is an obstacle at its measured velocity. The
+target comes from its `TargetSource` (its own link, or the mocap's filter); a target
+silent for `link_timeout` is unknown and the capture UAVs hover (search) until it is back.
+Step: the one mission step
 (`mission.step.Mission`, as the simulator and the evaluation run it). Dispatch (when the
 flight flies): each active capture vehicle its velocity setpoint, a target we fly its
 strategy's command. The tick then notes what changed (phases, links, the target, the
@@ -59,7 +61,7 @@ class Control:
 
     def __init__(self, cfg: GcsConfig, captures: list, target_link, target_source,
                  fly_target: bool, emit: Callable[..., Event],
-                 lost: Callable[[object], None]) -> None:
+                 lost: Callable[..., None]) -> None:
         self.cfg = cfg
         self.captures = captures
         self.target_link = target_link
@@ -77,6 +79,7 @@ class Control:
         self._prev: TickRecord | None = None
         self._target_known: bool | None = None
         self._no_timesync: set[str] = set()  # links said not to answer TIMESYNC
+        self._silent: set[str] = set()  # left the mission silent, not heard since
         self._filter_window, self._filter_since = 0, 0.0
         self._captured = False
         self._warm_up()
@@ -115,15 +118,18 @@ class Control:
         vel = np.array([s.velocity for s in samples]).reshape(n, 3)
         # Silence is judged on the telemetry's age alone: MAVSDK's own "connected" flag
         # flickers when its callback thread falls behind on a busy machine.
-        active = np.array([self.in_mission(s.name) and s.age <= self.cfg.flight.link_timeout
-                           and bool(np.isfinite(s.position).all()) for s in samples], bool)
+        heard = np.array([s.age <= self.cfg.flight.link_timeout for s in samples], bool)
+        located = np.isfinite(pos).all(axis=1)
+        active = np.array([self.in_mission(s.name) for s in samples], bool) & heard & located
         # What the mission predicts over: a sample's age since its callback, and the link's
         # round trip (the sample's way here, the command's way there).
         ages = np.array([s.age + s.link_delay for s in samples]
                         + [self.target_source.age(now)])
         oldest = max((x for x, a in zip(ages[:n], active, strict=True) if a), default=0.0)
+        # Out of the mission but heard (landing after a fault, back after a silence): an
+        # obstacle flying on at its velocity. Silent: where it was last heard, still.
         pos = np.where(active[:, None], pos, np.nan_to_num(pos))
-        vel = np.where(active[:, None], vel, 0.0)
+        vel = np.where((active | heard)[:, None], np.nan_to_num(vel), 0.0)
         tpos, tvel, known = self.target_source.estimate(now)
         tpos = np.asarray(tpos, float)
         if not np.isfinite(tpos).all():
@@ -186,9 +192,18 @@ class Control:
                        if s.name in self.excluded else f"silent {s.age:.2f} s")
                 emit("link", f"{s.name} left the mission ({why}); re-assigning")
                 if s.name not in self.faulted and s.name not in self.excluded:
+                    # For good: it was sent land, and PX4's own failsafe left Offboard.
+                    self.faulted[s.name] = f"link silent at {prev.t:.1f} s"
+                    self._silent.add(s.name)
                     self._lost(c)
             for i in np.flatnonzero(~prev.active & active):
                 emit("link", f"{samples[i].name} is back")
+        for i, s in enumerate(samples):
+            if s.name in self._silent and s.age <= self.cfg.flight.link_timeout:
+                self._silent.discard(s.name)
+                emit("link", f"{s.name} is heard again: it stays out of the mission (its "
+                     "link failed once); land sent again")
+                self._lost(self.captures[i], heard=True)
         if self._target_known is not None and known != self._target_known:
             if known:
                 emit("link", f"target {tsample.name} seen again: pursuit resumes")

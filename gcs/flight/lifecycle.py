@@ -212,10 +212,12 @@ class Flight:
         except CommandError as e:
             self.event("fault", f"{link.name}: {action} failed ({e})")
 
-    def _lost(self, link) -> None:
+    def _lost(self, link, heard: bool = False) -> None:
         """A capture vehicle went silent mid-flight: zero its setpoint (MAVSDK would
-        re-send its last one) and land it, in case it still hears us."""
-        self.note(link.name, "link silent in flight; land sent")
+        re-send its last one) and land it, in case it still hears us; again once it is
+        `heard` again (it stays out of the mission)."""
+        self.note(link.name, "heard again; land sent again" if heard
+                  else "link silent in flight; land sent")
         with contextlib.suppress(Exception):
             link.send_velocity(np.zeros(3))
         self._spawn(self._quiet(link.land()))
