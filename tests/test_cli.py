@@ -44,3 +44,17 @@ def test_the_views_token_is_not_recorded_with_the_command_line():
                      "--token=an0ther-an0ther-an0ther"]) == [
         "sim", "--token", "***", "--record", "x.mcap", "--token=***"]
     assert redacted(["fly", "swarm.toml"]) == ["fly", "swarm.toml"]
+
+
+def test_the_views_token_can_come_from_the_environment(monkeypatch, tmp_path, capsys):
+    """$SWARMCAP_VIEW_TOKEN keeps the secret out of the process list (/proc/PID/cmdline);
+    a short one is refused with the variable named, before anything flies."""
+    from gcs.cli import build_parser
+
+    monkeypatch.setenv("SWARMCAP_VIEW_TOKEN", "from-the-environment-1234")
+    for argv in (["sim"], ["replay", "x.mcap"]):
+        assert build_parser().parse_args(argv).token == "from-the-environment-1234"
+    assert build_parser().parse_args(["sim", "--token", "x" * 20]).token == "x" * 20
+    monkeypatch.setenv("SWARMCAP_VIEW_TOKEN", "short")
+    assert main(["sim", "--duration", "1"]) == 2
+    assert "$SWARMCAP_VIEW_TOKEN" in capsys.readouterr().err

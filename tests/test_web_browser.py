@@ -102,6 +102,7 @@ def test_live_view_in_browser(tmp_path, browser):
         page = browser.new_page(viewport={"width": 1400, "height": 850})
         page.set_default_timeout(60_000)  # software WebGL on a loaded machine is slow
         page.goto(sim.url)
+        assert "token" not in page.url  # redirected: the secret is off the address bar
         page.locator("canvas").first.wait_for(state="visible", timeout=20_000)
         # every vehicle has its row
         _wait_for(page, lambda: page.locator("tr[data-vehicle]").count() == 5, 20, "rows")

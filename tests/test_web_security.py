@@ -118,10 +118,13 @@ def test_only_the_token_holder_commands(capfd):
         token = view.token
         try:
             assert url == f"{own}/?token={token}" and len(token) >= 32 and view.note == ""
-            # the page: the token's GET sets the cookie; a foreign Host (DNS rebinding) 403
+            # the page: the token's GET sets the cookie and sends the browser to the page
+            # without the token (off the address bar); a foreign Host (DNS rebinding) 403
             r = await asyncio.to_thread(get, port, f"/?token={token}")
             cookie = r.getheader("Set-Cookie")
-            assert r.status == 200 and "HttpOnly" in cookie and "SameSite=Strict" in cookie
+            assert r.status == 303 and r.getheader("Location") == "/"
+            assert "HttpOnly" in cookie and "SameSite=Strict" in cookie
+            assert r.getheader("Cache-Control") == "no-store"
             assert cookie.startswith(f"swarmcap-view-{port}=") and token not in cookie
             assert (await asyncio.to_thread(get, port, "/")).getheader("Set-Cookie") is None
             assert (await asyncio.to_thread(get, port, f"/?token={token}",
@@ -221,7 +224,8 @@ def test_the_page_obeys_only_its_own_address_and_big_frames_are_not_decoded():
         port = view.server.get_port()
         own, ws, token = f"http://127.0.0.1:{port}", f"ws://127.0.0.1:{port}/", view.token
         try:
-            r = await asyncio.to_thread(get, port, f"/?token={token}")
+            assert (await asyncio.to_thread(get, port, f"/?token={token}")).status == 303
+            r = await asyncio.to_thread(get, port, "/")
             assert r.status == 200
             csp = r.getheader("Content-Security-Policy")
             assert "frame-ancestors 'none'" in csp

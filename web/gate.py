@@ -6,9 +6,11 @@ does not exist raises inside it). The gate puts three checks in front of it:
 
 * **A secret per run.** `token` (secrets.token_urlsafe, or `--token`); the view's address
   is `http://127.0.0.1:PORT/?token=T`. The page GET that carries it is answered with an
-  HttpOnly, SameSite=Strict cookie named for the port, so the page's websocket (which
-  viser's client opens without the page's query string) carries the secret by itself. A
-  websocket is *authorised* when it presents the cookie or `?token=T` on its own path.
+  HttpOnly, SameSite=Strict cookie named for the port and a redirect (303) to the same
+  page without the token, which leaves the address bar and the history; the page's
+  websocket (viser's client opens it without the page's query string) then carries the
+  secret in the cookie. A websocket is *authorised* when it presents the cookie or
+  `?token=T` on its own path.
 * **The page's own address only**: a request whose query holds anything but `token` is
   refused (403). viser's page obeys `?websocket=` (it connects to that server, which may
   send it script to run) and `?playbackPath=`; a link to the view must not aim it
@@ -305,6 +307,12 @@ class ViewGate:
                     connection._swarmcap_authorised = self._token_ok(request)
                     return inner(connection, request) if inner is not None else None
                 response = inner(connection, request) if inner is not None else None
+                authorised = response is not None and response.status_code == 200 \
+                    and self._token_ok(request)
+                if authorised and "token" in query:
+                    # off the address bar and the history: the cookie carries it from here
+                    response = connection.respond(http.HTTPStatus.SEE_OTHER, "")
+                    response.headers["Location"] = urllib.parse.urlsplit(request.path).path
                 if response is not None:
                     # the page talks to its own server only, is framed by no other page
                     # (cookies are not scoped by port) and sends no Referer with the token
@@ -314,8 +322,7 @@ class ViewGate:
                     response.headers["X-Frame-Options"] = "DENY"
                     response.headers["Referrer-Policy"] = "no-referrer"
                     response.headers["X-Content-Type-Options"] = "nosniff"
-                if response is not None and response.status_code == 200 \
-                        and self._token_ok(request):
+                if authorised:
                     response.headers["Set-Cookie"] = (f"{self.cookie_name}={self._cookie_value}; "
                                                       "Path=/; HttpOnly; SameSite=Strict")
                     response.headers["Cache-Control"] = "no-store"

@@ -14,11 +14,14 @@ import argparse
 import asyncio
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
 from gcs.flight.outcome import EXIT_BAD_INPUT, EXIT_NOT_STARTED, exit_code
 from sitl.ports import PX4_BASE_PORT, SHARED_FROM
+
+TOKEN_ENV = "SWARMCAP_VIEW_TOKEN"  # the view's secret, out of /proc/PID/cmdline
 
 # The flight's modules (MAVSDK, numba's kernels) are imported when a command runs, not
 # when the command line is parsed: `swarmcap --help` stays quick.
@@ -80,9 +83,10 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--allow-remote-control", action="store_true",
                    help="enable the web view's controls when bound to a non-loopback host "
                         "(still only for a browser with the printed token)")
-    p.add_argument("--token", default=None,
-                   help="the web view's secret (default: a new one each run, printed in "
-                        "its address); give one to keep a bookmark working")
+    p.add_argument("--token", default=os.environ.get(TOKEN_ENV),
+                   help="the web view's secret (default: $SWARMCAP_VIEW_TOKEN, else a new "
+                        "one each run, printed in its address); give one to keep a "
+                        "bookmark working (the variable keeps it out of the process list)")
     p.add_argument("--record", metavar="FILE.mcap", default=None,
                    help="record the flight to this MCAP file (default: "
                         "recordings/<sim|flight>-<date>-<time>.mcap)")
@@ -95,8 +99,14 @@ def _bad(args: argparse.Namespace) -> str | None:
         return f"--duration {args.duration}: must be a number of seconds > 0"
     if not 0 <= args.port <= 65535:
         return f"--port {args.port}: must be in 0..65535"
-    if args.token is not None and len(args.token) < 16:
-        return "--token: must be at least 16 characters (it is the view's only secret)"
+    return bad_token(args.token)
+
+
+def bad_token(token: str | None) -> str | None:
+    """What is wrong with a given view secret (--token or $SWARMCAP_VIEW_TOKEN), or None."""
+    if token is not None and len(token) < 16:
+        return (f"--token (or ${TOKEN_ENV}): must be at least 16 characters (it is the "
+                "view's only secret)")
     return None
 
 

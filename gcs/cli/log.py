@@ -6,10 +6,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import os
 import signal
 import sys
 from pathlib import Path
 
+from gcs.cli.flight import TOKEN_ENV, bad_token
 from gcs.log.reader import RecordingError, read_recording
 
 __all__ = ["add_replay_arguments", "add_report_arguments", "main_replay", "main_report"]
@@ -25,8 +27,9 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
                    help="start this many seconds into the recording")
     p.add_argument("--duration", type=float, default=None,
                    help="stop serving after this many seconds (default: until Ctrl-C)")
-    p.add_argument("--token", default=None,
-                   help="the view's secret (default: a new one, printed in its address)")
+    p.add_argument("--token", default=os.environ.get(TOKEN_ENV),
+                   help="the view's secret (default: $SWARMCAP_VIEW_TOKEN, else a new one, "
+                        "printed in its address)")
 
 
 def main_replay(args: argparse.Namespace) -> int:
@@ -45,6 +48,9 @@ def main_replay(args: argparse.Namespace) -> int:
         print(rec.describe())
     if not 0 < args.speed <= 64:
         print(f"swarmcap replay: --speed {args.speed}: must be in (0, 64]", file=sys.stderr)
+        return 2
+    if (bad := bad_token(args.token)) is not None:
+        print(f"swarmcap replay: {bad}", file=sys.stderr)
         return 2
 
     async def run() -> None:
