@@ -58,3 +58,62 @@ def test_the_views_token_can_come_from_the_environment(monkeypatch, tmp_path, ca
     monkeypatch.setenv("SWARMCAP_VIEW_TOKEN", "short")
     assert main(["sim", "--duration", "1"]) == 2
     assert "$SWARMCAP_VIEW_TOKEN" in capsys.readouterr().err
+
+
+def test_the_operator_console_runs_each_command_and_says_when_one_fails(monkeypatch, capsys):
+    """One letter a line on a terminal: each command runs to its end (its task is kept:
+    the event loop holds tasks only weakly) and a refused one is printed, not lost."""
+    import asyncio
+    import gc
+    import io
+    import os
+
+    from gcs.cli.run import _operator_console
+
+    class Operator:
+        calls: list[str] = []
+
+        async def _after(self, what):
+            gc.collect()  # a task nobody holds would be collected here
+            await asyncio.sleep(0.05)
+            self.calls.append(what)
+
+        async def start(self):
+            await self._after("start")
+
+        async def hold_all(self):
+            await self._after("hold")
+            raise RuntimeError("c2 refused hold")
+
+        async def resume(self):
+            await self._after("resume")
+
+        async def land_all(self):
+            await self._after("land")
+
+        async def return_all(self):
+            await self._after("return")
+
+        async def kill_all(self, confirm=False):
+            await self._after(f"kill {confirm}")
+
+    r, w = os.pipe()
+    tty = io.TextIOWrapper(io.FileIO(r, "r"), line_buffering=True)
+    tty.isatty = lambda: True
+    monkeypatch.setattr("sys.stdin", tty)
+    flight = Operator()
+
+    async def go():
+        with _operator_console(flight):
+            for line in (b"h\n", b"k\n", b"no\n", b"k\n", b"yes\n", b"l\n"):
+                os.write(w, line)
+                await asyncio.sleep(0.2)
+
+    try:
+        asyncio.run(go())
+    finally:
+        os.close(w)
+        tty.close()
+    assert flight.calls == ["hold", "kill True", "land"]
+    out = capsys.readouterr().out
+    assert "hold all: RuntimeError: c2 refused hold" in out and "kill cancelled" in out

@@ -185,20 +185,34 @@ def _operator_console(flight: Flight):
     loop = asyncio.get_running_loop()
     print(HELP)
     armed_kill = [False]
+    running: set[asyncio.Task] = set()  # the loop keeps only weak references to tasks
+
+    def done(task: asyncio.Task) -> None:
+        running.discard(task)
+        if not task.cancelled() and task.exception() is not None:
+            e = task.exception()
+            print(f"{task.get_name()}: {type(e).__name__}: {e}", flush=True)
+
+    def run(name: str, coro) -> None:
+        task = loop.create_task(coro, name=name)
+        running.add(task)
+        task.add_done_callback(done)
 
     def on_line() -> None:
         word = sys.stdin.readline().strip().lower()
         if armed_kill[0]:
             armed_kill[0] = False
             if word == "yes":
-                loop.create_task(flight.kill_all(confirm=True))
+                run("kill all", flight.kill_all(confirm=True))
             else:
                 print("kill cancelled")
             return
-        actions = {"s": flight.start, "h": flight.hold_all, "r": flight.resume,
-                   "l": flight.land_all, "t": flight.return_all}
+        actions = {"s": ("start", flight.start), "h": ("hold all", flight.hold_all),
+                   "r": ("resume", flight.resume), "l": ("land all", flight.land_all),
+                   "t": ("return all", flight.return_all)}
         if word in actions:
-            loop.create_task(actions[word]())
+            name, action = actions[word]
+            run(name, action())
         elif word == "k":
             armed_kill[0] = True
             print("KILL ALL: motors stop and the vehicles fall. Type yes to confirm.")
