@@ -108,6 +108,10 @@ def test_the_operator_console_runs_each_command_and_says_when_one_fails(monkeypa
             for line in (b"h\n", b"k\n", b"no\n", b"k\n", b"yes\n", b"l\n"):
                 os.write(w, line)
                 await asyncio.sleep(0.2)
+            for _ in range(100):  # a loaded machine
+                if len(flight.calls) == 3:
+                    break
+                await asyncio.sleep(0.1)
 
     try:
         asyncio.run(go())

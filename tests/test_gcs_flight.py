@@ -43,21 +43,29 @@ def test_capture_link_loss_watchdog_and_land_all():
             # 2. Cut one capture vehicle's link: it leaves, the three re-form an even ring.
             # Its link comes back while PX4's failsafe lands it: it stays out (it used to
             # rejoin, counted in the ring while descending in Land), an obstacle moving as
-            # its telemetry says, and is sent land again.
+            # its telemetry says, and is landed.
             c1 = swarm.vehicle(links["c1"].cfg.system_id)
             swarm.call(c1.cut_link)
-            await flight.fly(2.5)
+            for _ in range(30):  # it leaves after link_timeout
+                await flight.fly(0.1)
+                if "c1" in flight.faulted:
+                    break
             assert not watch.last.active[0] and "c1" in flight.faulted
             swarm.call(c1.restore_link)
-            await flight.fly(1.5)
-            r = watch.last
-            assert links["c1"].flight_mode == FlightMode.LAND, links["c1"].flight_mode_name()
-            assert np.allclose(r.velocities[0], r.vehicles[0].velocity)
-            assert r.velocities[0][2] < -0.2  # descending, and the mission is told so
-            await flight.fly(11.0)
-            r = watch.last
-            assert r.out.phase[0] == LOST and not r.active[0]
+            since = len(watch.records)
+            await flight.fly(12.0)
+            # landed and disarmed (PX4 then shows the mode it was in before, Offboard)
+            assert not links["c1"].armed and not links["c1"].in_air
+            assert any("c1: PX4 left Offboard for LAND" in t for t in watch.texts())
+            after = watch.records[since:]
+            assert not any(r.active[0] for r in after)
             assert any("c1 is heard again" in t for t in watch.texts())
+            heard = [r for r in after if r.vehicles[0].age <= cfg.flight.link_timeout]
+            assert heard and all(np.allclose(r.velocities[0], r.vehicles[0].velocity)
+                                 for r in heard)
+            assert min(r.velocities[0][2] for r in heard) < -0.2  # seen descending
+            r = watch.last
+            assert r.out.phase[0] == LOST
             three = np.array(r.positions[1:])
             assert gap_error(three, np.ones(3, bool), np.array(r.target_position)) < 0.2
             d = np.linalg.norm(three - r.target_position, axis=1)

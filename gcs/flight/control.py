@@ -202,7 +202,7 @@ class Control:
             if s.name in self._silent and s.age <= self.cfg.flight.link_timeout:
                 self._silent.discard(s.name)
                 emit("link", f"{s.name} is heard again: it stays out of the mission (its "
-                     "link failed once); land sent again")
+                     "link failed once); landing it")
                 self._lost(self.captures[i], heard=True)
         if self._target_known is not None and known != self._target_known:
             if known:

@@ -214,13 +214,17 @@ class Flight:
 
     def _lost(self, link, heard: bool = False) -> None:
         """A capture vehicle went silent mid-flight: zero its setpoint (MAVSDK would
-        re-send its last one) and land it, in case it still hears us; again once it is
-        `heard` again (it stays out of the mission)."""
-        self.note(link.name, "heard again; land sent again" if heard
-                  else "link silent in flight; land sent")
+        re-send its last one) and land it, in case it still hears us. Once it is `heard`
+        again (it stays out of the mission), it is landed as the ending lands a vehicle:
+        PX4 may still be in Offboard, hovering on that zero setpoint."""
         with contextlib.suppress(Exception):
             link.send_velocity(np.zeros(3))
-        self._spawn(self._quiet(link.land()))
+        if heard:  # landed as in the ending: PX4 may be in Offboard still, at zero velocity
+            self.note(link.name, "heard again: landing it (retried, as in the ending)")
+            self._spawn(self._quiet(self._land(link)))
+        else:
+            self.note(link.name, "link silent in flight; land sent")
+            self._spawn(self._quiet(link.land()))
 
     @staticmethod
     async def _quiet(coro) -> None:
