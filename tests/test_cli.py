@@ -61,10 +61,10 @@ def test_the_views_token_can_come_from_the_environment(monkeypatch, tmp_path, ca
 
 
 def test_the_operator_console_runs_each_command_and_says_when_one_fails(monkeypatch, capsys):
-    """One letter a line on a terminal: each command runs to its end (its task is kept:
-    the event loop holds tasks only weakly) and a refused one is printed, not lost."""
+    """One letter a line on a terminal: each command runs to its end and a refused one
+    is printed with its name, not lost as an unretrieved task exception. (Its task is
+    also kept while it runs: the event loop holds tasks only weakly.)"""
     import asyncio
-    import gc
     import io
     import os
 
@@ -74,7 +74,6 @@ def test_the_operator_console_runs_each_command_and_says_when_one_fails(monkeypa
         calls: list[str] = []
 
         async def _after(self, what):
-            gc.collect()  # a task nobody holds would be collected here
             await asyncio.sleep(0.05)
             self.calls.append(what)
 

@@ -280,6 +280,80 @@ def test_a_faulted_vehicle_is_only_landed_or_killed():
     assert reached["land"] == reached["kill"] == {"c1", "c2", "target"}
 
 
+class Px4Link:
+    """What `Flight` asks of one vehicle's link, with PX4's answers scripted: land is
+    obeyed or refused, hold refused; stopping the setpoints hands it to the offboard-loss
+    failsafe, which lands it."""
+
+    def __init__(self, name: str, obeys_land: bool, armed: bool = True) -> None:
+        self.name, self.obeys_land = name, obeys_land
+        self.armed, self.in_air, self.mode = armed, armed, "OFFBOARD"
+        self.calls: list[str] = []
+
+    def flight_mode_name(self) -> str:
+        return self.mode
+
+    def age(self, now=None) -> float:
+        return 0.0
+
+    def send_velocity(self, v) -> None:
+        self.calls.append("setpoint")
+
+    async def land(self) -> None:
+        self.calls.append("land")
+        if self.obeys_land:
+            self.mode = "LAND"
+            self._down_soon()
+
+    async def hold(self) -> None:
+        self.calls.append("hold")
+
+    async def stop_offboard(self) -> None:
+        self.calls.append("stop")
+        self._down_soon()  # PX4's offboard-loss failsafe
+
+    def _down_soon(self) -> None:
+        async def down():
+            await asyncio.sleep(0.3)
+            self.armed = self.in_air = False
+        self._task = asyncio.get_running_loop().create_task(down())
+
+
+def test_a_vehicle_heard_again_is_landed_once_and_the_ending_does_not_undo_it(monkeypatch):
+    """Heard again after a silence (tests above: in the flight), a vehicle still armed in
+    Offboard is landed; one that refuses land and hold has its setpoints stopped, and the
+    safe ending, meanwhile, must not restart them (a zero setpoint within PX4's
+    offboard-loss timeout would keep it hovering) and waits for that landing. One heard
+    again disarmed is sent nothing."""
+    import gcs.flight.lifecycle as lifecycle
+
+    monkeypatch.setattr(lifecycle, "MODE_SEEN", 0.2)
+    cfg, _ = sim_layout(2, ports=[1, 2, 3])
+    obeys = Px4Link("c1", obeys_land=True)
+    deaf = Px4Link("c2", obeys_land=False)
+    down = Px4Link("target", obeys_land=True, armed=False)
+    flight = Flight(cfg, {"c1": obeys, "c2": deaf, "target": down}, log=None)
+
+    async def go():
+        for link in (obeys, deaf, down):
+            flight._lost(link, heard=True)
+        await asyncio.sleep(0)
+        assert flight._landing_task(deaf) is not None
+        while "stop" not in deaf.calls:  # refused land and hold: handed to the failsafe
+            await asyncio.sleep(0.05)
+        stopped = len(deaf.calls)
+        flight._stop_all([obeys, deaf])  # what hold/land all and the ending send
+        await asyncio.gather(*(flight._end(v) for v in (obeys, deaf, down)))
+        assert "setpoint" not in deaf.calls[stopped:]
+        assert flight._landing_task(deaf) is None  # the ending waited for it
+
+    asyncio.run(go())
+    assert obeys.calls[:2] == ["setpoint", "land"] and "hold" not in obeys.calls
+    assert deaf.calls.count("land") == lifecycle.LAND_TRIES and "hold" in deaf.calls
+    assert not deaf.armed and "landed by its failsafe" in flight._notes["c2"]
+    assert down.calls == [] and flight._notes["target"] == ["heard again, disarmed"]
+
+
 def test_modes_refuse_transitions_the_table_does_not_allow():
     from gcs.flight.modes import ModeMachine
 

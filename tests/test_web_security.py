@@ -125,6 +125,11 @@ def test_only_the_token_holder_commands(capfd):
             assert r.status == 303 and r.getheader("Location") == "/"
             assert "HttpOnly" in cookie and "SameSite=Strict" in cookie
             assert r.getheader("Cache-Control") == "no-store"
+            for path in ("//index.html?token=", "/\\?token="):  # no loop, no other host
+                r2 = await asyncio.to_thread(get, port, path + token)
+                assert r2.status == 303 and r2.getheader("Location") == "/", path
+            r2 = await asyncio.to_thread(get, port, "/?token=not-the-token")  # read-only page
+            assert r2.status == 200 and r2.getheader("Set-Cookie") is None
             assert cookie.startswith(f"swarmcap-view-{port}=") and token not in cookie
             assert (await asyncio.to_thread(get, port, "/")).getheader("Set-Cookie") is None
             assert (await asyncio.to_thread(get, port, f"/?token={token}",

@@ -312,7 +312,8 @@ class ViewGate:
                 if authorised and "token" in query:
                     # off the address bar and the history: the cookie carries it from here
                     response = connection.respond(http.HTTPStatus.SEE_OTHER, "")
-                    response.headers["Location"] = urllib.parse.urlsplit(request.path).path
+                    path = urllib.parse.urlsplit(request.path).path
+                    response.headers["Location"] = "/" + path.lstrip("/\\")  # this host
                 if response is not None:
                     # the page talks to its own server only, is framed by no other page
                     # (cookies are not scoped by port) and sends no Referer with the token

@@ -83,10 +83,10 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--allow-remote-control", action="store_true",
                    help="enable the web view's controls when bound to a non-loopback host "
                         "(still only for a browser with the printed token)")
-    p.add_argument("--token", default=os.environ.get(TOKEN_ENV),
+    p.add_argument("--token", default=os.environ.get(TOKEN_ENV) or None,
                    help="the web view's secret (default: $SWARMCAP_VIEW_TOKEN, else a new "
-                        "one each run, printed in its address); give one to keep a "
-                        "bookmark working (the variable keeps it out of the process list)")
+                        "one each run, printed in its address); give one to keep a saved "
+                        "address working (the variable keeps it out of the process list)")
     p.add_argument("--record", metavar="FILE.mcap", default=None,
                    help="record the flight to this MCAP file (default: "
                         "recordings/<sim|flight>-<date>-<time>.mcap)")

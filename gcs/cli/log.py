@@ -27,7 +27,7 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
                    help="start this many seconds into the recording")
     p.add_argument("--duration", type=float, default=None,
                    help="stop serving after this many seconds (default: until Ctrl-C)")
-    p.add_argument("--token", default=os.environ.get(TOKEN_ENV),
+    p.add_argument("--token", default=os.environ.get(TOKEN_ENV) or None,
                    help="the view's secret (default: $SWARMCAP_VIEW_TOKEN, else a new one, "
                         "printed in its address)")
 

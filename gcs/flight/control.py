@@ -188,22 +188,13 @@ class Control:
         if prev is not None:
             for i in np.flatnonzero(prev.active & ~active):
                 c, s = self.captures[i], samples[i]
+                fresh = s.name not in self.faulted and s.name not in self.excluded
                 why = (self.faulted[s.name] if s.name in self.faulted else "left out"
-                       if s.name in self.excluded else f"silent {s.age:.2f} s")
+                       if s.name in self.excluded else f"silent {s.age:.2f} s"
+                       if s.age > self.cfg.flight.link_timeout else "no position")
                 emit("link", f"{s.name} left the mission ({why}); re-assigning")
-                if s.name not in self.faulted and s.name not in self.excluded:
-                    # For good: it was sent land, and PX4's own failsafe left Offboard.
-                    self.faulted[s.name] = f"link silent at {prev.t:.1f} s"
-                    self._silent.add(s.name)
-                    self._lost(c)
-            for i in np.flatnonzero(~prev.active & active):
-                emit("link", f"{samples[i].name} is back")
-        for i, s in enumerate(samples):
-            if s.name in self._silent and s.age <= self.cfg.flight.link_timeout:
-                self._silent.discard(s.name)
-                emit("link", f"{s.name} is heard again: it stays out of the mission (its "
-                     "link failed once); landing it")
-                self._lost(self.captures[i], heard=True)
+                if fresh:
+                    self._leave(c, s, prev.t)
         if self._target_known is not None and known != self._target_known:
             if known:
                 emit("link", f"target {tsample.name} seen again: pursuit resumes")
@@ -211,13 +202,31 @@ class Control:
                 emit("link", f"target {tsample.name} lost (silent {tsample.age:.2f} s): "
                      "the capture UAVs hover until it is back")
                 if self.fly_target and self.in_mission(self.target_link.name):
-                    self._lost(self.target_link)
+                    self._leave(self.target_link, tsample, prev.t)  # flown no more
         self._target_known = bool(known)
+        for link, s in zip([*self.captures, self.target_link], [*samples, tsample],
+                           strict=True):
+            if s.name in self._silent and s.age <= self.cfg.flight.link_timeout:
+                self._silent.discard(s.name)
+                emit("link", f"{s.name} is heard again: it stays out of the mission (its "
+                     "link failed once); landing it")
+                self._lost(link, heard=True)
         for link in [*self.captures, self.target_link]:
             if link.name not in self._no_timesync and link.timesync_silent(now) > TIMESYNC_SILENT:
                 self._no_timesync.add(link.name)
                 emit("link", f"{link.name} does not answer TIMESYNC: its link's delay is "
                      "not measured (its telemetry's age counts from arrival only)")
+
+    def _leave(self, link, sample, t: float) -> None:
+        """A vehicle we fly lost mid-flight is out for good (it was sent land, and PX4's
+        own failsafe may have left Offboard): landed, silent or not."""
+        if sample.age > self.cfg.flight.link_timeout:
+            self.faulted[link.name] = f"link silent at {t:.1f} s"
+            self._silent.add(link.name)  # landed again once heard
+            self._lost(link)
+        else:  # heard, but not located (by its telemetry or the mocap)
+            self.faulted[link.name] = f"no position at {t:.1f} s"
+            self._lost(link, heard=True)
 
     def _note_mission(self, t: float, out: StepOutput, emit) -> None:
         prev = self._prev.out if self._prev is not None else None

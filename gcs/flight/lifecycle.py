@@ -97,6 +97,7 @@ class Flight:
         self._home_d: dict[str, float] = {}  # local down where each vehicle armed
         self._notes: dict[str, list[str]] = {v.name: [] for v in self._flown()}
         self._left: set[str] = set()  # out of our reach at the end
+        self._landing: dict[str, asyncio.Task] = {}  # a `_land` of one vehicle in flight
         self._tasks: set[asyncio.Task] = set()
         self._failed_observers: set[tuple[int, str]] = set()  # reported once each
         self._in_control = False
@@ -217,11 +218,14 @@ class Flight:
         re-send its last one) and land it, in case it still hears us. Once it is `heard`
         again (it stays out of the mission), it is landed as the ending lands a vehicle:
         PX4 may still be in Offboard, hovering on that zero setpoint."""
+        if heard and not link.armed:
+            self.note(link.name, "heard again, disarmed")
+            return
         with contextlib.suppress(Exception):
             link.send_velocity(np.zeros(3))
         if heard:  # landed as in the ending: PX4 may be in Offboard still, at zero velocity
             self.note(link.name, "heard again: landing it (retried, as in the ending)")
-            self._spawn(self._quiet(self._land(link)))
+            self._landing[link.name] = self._spawn(self._quiet(self._land(link)))
         else:
             self.note(link.name, "link silent in flight; land sent")
             self._spawn(self._quiet(link.land()))
@@ -234,8 +238,12 @@ class Flight:
     def _stop_all(self, flown) -> None:
         """A zero velocity setpoint to each (MAVSDK repeats the last setpoint at 20 Hz to a
         vehicle that stays in Offboard: a vehicle that does not obey a mode command must
-        not go on at its mission speed). A link that cannot take it is named."""
+        not go on at its mission speed). A link that cannot take it is named. Not to one
+        being landed by its own task, which may have stopped its setpoints for PX4's
+        offboard-loss failsafe: a zero would restart them."""
         for v in flown:
+            if self._landing_task(v) is not None:
+                continue
             try:
                 v.send_velocity(np.zeros(3))
             except Exception as e:  # noqa: BLE001 (every other vehicle still gets its zero)
@@ -701,6 +709,10 @@ class Flight:
     def _silent(self, v) -> bool:
         return v.age() > self.cfg.flight.link_timeout
 
+    def _landing_task(self, v) -> asyncio.Task | None:
+        task = self._landing.get(v.name)
+        return task if task is not None and not task.done() else None
+
     async def _end(self, v) -> None:
         timeout = self.cfg.flight.landing_timeout
         if self.mode == Mode.KILLED:
@@ -708,6 +720,9 @@ class Flight:
                 return
             self.note(v.name, "did not stop its motors: landed as any other")
             self.event("safety", f"{v.name} is still armed after KILL ALL: landing it")
+        if (task := self._landing_task(v)) is not None:  # one landing at a time
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(asyncio.shield(task), 3 * timeout)
         if self._silent(v):
             self._left.add(v.name)
             self.note(v.name, "silent: left to its own failsafe; land sent in case it hears")
