@@ -73,13 +73,29 @@ def test_capture_link_loss_watchdog_and_land_all():
             assert any("c1 left the mission" in t for t in watch.texts())
             # the record is immutable: an observer cannot change what others read
             assert not r.positions.flags.writeable and not r.commands.flags.writeable
+            # 2b. The target we fly goes silent and comes back: the UAVs hover meanwhile;
+            # it is flown no more (no strategy command), and landed.
+            target = swarm.vehicle(links["target"].cfg.system_id)
+            swarm.call(target.cut_link)
+            for _ in range(30):
+                await flight.fly(0.1)
+                if "target" in flight.faulted:
+                    break
+            assert not watch.last.target_known
+            swarm.call(target.restore_link)
+            since = len(watch.records)
+            await flight.fly(8.0)
+            assert any("target is heard again" in t for t in watch.texts())
+            assert all(np.isnan(r.target_command).all() for r in watch.records[since:])
+            assert watch.last.target_known  # the UAVs chase it down as it lands
+            assert not links["target"].armed and not links["target"].in_air
             # 3. A stalled loop: the watchdog holds every vehicle in Offboard.
             loop = asyncio.get_running_loop()
             loop.call_later(0.5, time.sleep, 1.0)  # the event loop blocks for 1 s
             await flight.fly(2.0)
             assert flight.mode == Mode.HOLDING
             assert any("watchdog holds" in t for t in watch.texts())
-            flown = [v for v in links.values() if v.name != "c1"]
+            flown = [v for v in links.values() if v.name not in ("c1", "target")]
             deadline = time.monotonic() + 8.0  # PX4 reports the mode in its 1 Hz heartbeat
             while (not all(v.flight_mode == FlightMode.HOLD for v in flown)
                    and time.monotonic() < deadline):
