@@ -367,7 +367,7 @@ def test_a_vehicle_heard_again_is_landed_once_and_the_ending_does_not_undo_it(mo
     assert obeys.calls[:2] == ["setpoint", "land"] and "hold" not in obeys.calls
     assert deaf.calls.count("land") == lifecycle.LAND_TRIES and "hold" in deaf.calls
     assert not deaf.armed and "landed by its failsafe" in flight._notes["c2"]
-    assert down.calls == [] and flight._notes["target"] == ["heard again, disarmed"]
+    assert down.calls == [] and flight._notes["target"] == ["out of the mission, heard: disarmed"]
 
 
 def test_modes_refuse_transitions_the_table_does_not_allow():

@@ -214,17 +214,17 @@ class Flight:
             self.event("fault", f"{link.name}: {action} failed ({e})")
 
     def _lost(self, link, heard: bool = False) -> None:
-        """A capture vehicle went silent mid-flight: zero its setpoint (MAVSDK would
-        re-send its last one) and land it, in case it still hears us. Once it is `heard`
-        again (it stays out of the mission), it is landed as the ending lands a vehicle:
-        PX4 may still be in Offboard, hovering on that zero setpoint."""
+        """A vehicle we fly was lost mid-flight: zero its setpoint (MAVSDK would re-send
+        its last one) and land it, in case it still hears us. One `heard` (again after a
+        silence, or heard but not located; it stays out of the mission) is landed as the
+        ending lands a vehicle: PX4 may still be in Offboard, hovering on that zero."""
         if heard and not link.armed:
-            self.note(link.name, "heard again, disarmed")
+            self.note(link.name, "out of the mission, heard: disarmed")
             return
         with contextlib.suppress(Exception):
             link.send_velocity(np.zeros(3))
         if heard:  # landed as in the ending: PX4 may be in Offboard still, at zero velocity
-            self.note(link.name, "heard again: landing it (retried, as in the ending)")
+            self.note(link.name, "out of the mission, heard: landing it (as in the ending)")
             self._landing[link.name] = self._spawn(self._quiet(self._land(link)))
         else:
             self.note(link.name, "link silent in flight; land sent")
