@@ -83,10 +83,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--allow-remote-control", action="store_true",
                    help="enable the web view's controls when bound to a non-loopback host "
                         "(still only for a browser with the printed token)")
-    p.add_argument("--token", default=os.environ.get(TOKEN_ENV) or None,
-                   help="the web view's secret (default: $SWARMCAP_VIEW_TOKEN, else a new "
-                        "one each run, printed in its address); give one to keep a saved "
-                        "address working (the variable keeps it out of the process list)")
+    add_token_argument(p, "give one to keep a saved address working (the variable keeps "
+                          "it out of the process list)")
     p.add_argument("--record", metavar="FILE.mcap", default=None,
                    help="record the flight to this MCAP file (default: "
                         "recordings/<sim|flight>-<date>-<time>.mcap)")
@@ -100,6 +98,13 @@ def _bad(args: argparse.Namespace) -> str | None:
     if not 0 <= args.port <= 65535:
         return f"--port {args.port}: must be in 0..65535"
     return bad_token(args.token)
+
+
+def add_token_argument(p: argparse.ArgumentParser, more: str = "") -> None:
+    """--token, defaulting to $SWARMCAP_VIEW_TOKEN (unset or empty: a new one each run)."""
+    p.add_argument("--token", default=os.environ.get(TOKEN_ENV) or None,
+                   help="the web view's secret (default: $SWARMCAP_VIEW_TOKEN, else a new "
+                        "one each run, printed in its address)" + (f"; {more}" if more else ""))
 
 
 def bad_token(token: str | None) -> str | None:

@@ -6,12 +6,11 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import os
 import signal
 import sys
 from pathlib import Path
 
-from gcs.cli.flight import TOKEN_ENV, bad_token
+from gcs.cli.flight import add_token_argument, bad_token
 from gcs.log.reader import RecordingError, read_recording
 
 __all__ = ["add_replay_arguments", "add_report_arguments", "main_replay", "main_report"]
@@ -27,9 +26,7 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
                    help="start this many seconds into the recording")
     p.add_argument("--duration", type=float, default=None,
                    help="stop serving after this many seconds (default: until Ctrl-C)")
-    p.add_argument("--token", default=os.environ.get(TOKEN_ENV) or None,
-                   help="the view's secret (default: $SWARMCAP_VIEW_TOKEN, else a new one, "
-                        "printed in its address)")
+    add_token_argument(p)
 
 
 def main_replay(args: argparse.Namespace) -> int:

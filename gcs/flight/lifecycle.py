@@ -239,10 +239,11 @@ class Flight:
         """A zero velocity setpoint to each (MAVSDK repeats the last setpoint at 20 Hz to a
         vehicle that stays in Offboard: a vehicle that does not obey a mode command must
         not go on at its mission speed). A link that cannot take it is named. Not to one
-        being landed by its own task, which may have stopped its setpoints for PX4's
-        offboard-loss failsafe: a zero would restart them."""
+        being landed by its own task (from elsewhere than that task), which may have
+        stopped its setpoints for PX4's offboard-loss failsafe: a zero would restart them."""
         for v in flown:
-            if self._landing_task(v) is not None:
+            task = self._landing_task(v)
+            if task is not None and task is not asyncio.current_task():
                 continue
             try:
                 v.send_velocity(np.zeros(3))
