@@ -1,16 +1,19 @@
-"""Where the ring's limits are: the failing robustness row, and the wobble against runners.
+"""Where the ring's limits are: the fleeing target inside the ring, and the wobble against runners.
 
     .venv/bin/python benchmarks/ring_limits.py [--episodes K] [--seed S]
 
 Prints three measurements (issue 15, items 2 and 4):
-1. the fleeing target against a ring of 4 held still at r_l around it: how far off the
-   ring's centre it circles (RMS, last 54 s of 60) and the share of ticks the capture
-   test's gap condition fails, on the fitted vehicle and with every lag x 1.5. The target
-   flees at full speed whenever it is off centre, so it circles by its own lag; the gap
-   test (+-20 % of even at r_l = 1.5 m) allows about 0.33 m;
-2. the robustness row flee x lag x 1.5 x 4 (`mission.sim.run_episode`, episodes seeds S..)
-   with the mission's model as it is (the fitted vehicle) and told the true lag: what a
-   vehicle model adapted in flight could gain at most;
+1. the fleeing target against a ring of 4 held still around it: how far off the ring's
+   centre it circles (RMS, last 54 s of 60) and the share of ticks the capture test's gap
+   condition fails, on the fitted vehicle and with every lag x 1.5, on the paper's ring
+   (r_l = 1.5 m) and swarmcap's (2 m). The target flees at full speed whenever it is off
+   centre, so it circles by its own lag, about as far whatever the ring's size; the gap
+   test (+-20 % of even) allows 0.29-0.49 m of offset on the 1.5 m ring and 0.39-0.65 m
+   on the 2 m one (depending on the direction);
+2. the robustness row flee x lag x 1.5 x 4 (`mission.sim.run_episode`, episodes seeds
+   S..): on the 1.5 m ring with the mission's model as it is (the fitted vehicle) and
+   told the true lag (what a vehicle model adapted in flight could gain at most), and
+   on the 2 m ring;
 3. the ring wobble against the straight runner (fitted vehicle, N = 4, the last 30 s of a
    30 s hold after the capture, 10 episodes from seed S), over all of it and outside the
    target's turns (its acceleration above 1 m/s^2, and 1 s either side): the runner
@@ -33,12 +36,12 @@ from mission.sim import SimOptions, run_episode, target_vehicle
 from mission.vehicle import N_STATE, vehicle_init_state, vehicle_step
 
 
-def still_ring(lag: float, seconds: float = 60.0) -> tuple[float, float]:
+def still_ring(lag: float, r_l: float, seconds: float = 60.0) -> tuple[float, float]:
     """(RMS offset m, gap-fail share) of the fleeing target inside a still ring of 4."""
-    p = variant_params("swarmcap", {"target": {"strategy": "flee"}}).sized_for(4)
+    ring_size = {"r_l": r_l, "r_c": r_l + 3.0}
+    p = variant_params("swarmcap", {"target": {"strategy": "flee"}, "pipeline": ring_size})
     kp, tk = p.kernel(), target_kernel(p.target)
     tvp = target_vehicle(p.vehicle.variant(lag=lag).packed(), p.target)
-    r_l = p.pipeline.r_l
     ang = np.arange(4) * math.pi / 2 + 0.3
     ring = np.stack([[r_l * math.cos(a), r_l * math.sin(a), 2.0] for a in ang])
     active = np.ones(4, bool)
@@ -59,9 +62,10 @@ def still_ring(lag: float, seconds: float = 60.0) -> tuple[float, float]:
     return float(np.sqrt(np.mean(np.square(off)))), float(np.mean(fail))
 
 
-def row(episodes: int, seed: int, told: bool) -> tuple[float, float]:
-    """(success rate, mean capture time s) of flee x lag x 1.5 x 4."""
-    p = variant_params("swarmcap", {"target": {"strategy": "flee"}})
+def row(episodes: int, seed: int, told: bool, r_l: float) -> tuple[float, float]:
+    """(success rate, mean capture time s) of flee x lag x 1.5 x 4 on a ring of r_l."""
+    p = variant_params("swarmcap", {"target": {"strategy": "flee"},
+                                    "pipeline": {"r_l": r_l, "r_c": r_l + 3.0}})
     truth = p.vehicle.variant(lag=1.5)
     if told:
         p = replace(p, vehicle=truth)
@@ -101,14 +105,15 @@ def main() -> None:
     if args.episodes < 1:
         ap.error("--episodes must be >= 1")
     t0 = time.perf_counter()
-    for lag in (1.0, 1.5):
-        o, f = still_ring(lag)
-        print(f"still ring, vehicle lag x {lag}: target {o:.2f} m RMS off centre, "
-              f"gap test failing {100 * f:.0f} % of ticks")
-    for told in (False, True):
-        s, c = row(args.episodes, args.seed, told)
+    for r_l in (1.5, 2.0):
+        for lag in (1.0, 1.5):
+            o, f = still_ring(lag, r_l)
+            print(f"still ring of r_l {r_l} m, vehicle lag x {lag}: target {o:.2f} m RMS off "
+                  f"centre, gap test failing {100 * f:.0f} % of ticks")
+    for r_l, told in ((1.5, False), (1.5, True), (2.0, False)):
+        s, c = row(args.episodes, args.seed, told, r_l)
         what = "told the true lag" if told else "the fitted vehicle"
-        print(f"flee x lag x 1.5 x 4, mission model = {what}: success {s:.2f}, "
+        print(f"flee x lag x 1.5 x 4, r_l {r_l} m, mission model = {what}: success {s:.2f}, "
               f"capture {c:.1f} s ({args.episodes} episodes from seed {args.seed})")
     w, q, b = runner_wobble(args.seed)
     print(f"straight runner, fitted vehicle x 4: ring wobble {w:.3f} m, outside its turns "

@@ -55,7 +55,8 @@ from mission.params import MissionParams, from_dict, merge_dicts
 RECORDED: dict[str, Any] = {
     "predict": False,
     "bias_tau": 0.0,
-    "pipeline": {"k3": 2.0, "k_vel": 1.5, "tube": "paper", "deficit_ff": False,
+    "pipeline": {"r_l": 1.5, "r_c": 4.5, "k3": 2.0, "k_vel": 1.5, "tube": "paper",
+                 "deficit_ff": False,
                  "accel_ff": 0.0, "spacing_arc": 0.0, "ring_spacing": 0.9},
     "game": {"lead": 0.1},
     "safety": {"predicted": False, "separation": 0.0, "obstacle_accel": 0.0},

@@ -40,9 +40,10 @@ class PipelineParams(Settings):
 
     r_s: float = setting(0.15, unit="m", gt=0, doc="safety radius (pairs stay 2 r_s apart)")
     r_a: float = setting(0.6, unit="m", gt=0, doc="avoidance radius, > r_s")
-    r_c: float = setting(4.5, unit="m", gt=0,
+    r_c: float = setting(5.0, unit="m", gt=0,
                          doc="pursuit -> capture switch, from the ring centre")
-    r_l: float = setting(1.5, unit="m", gt=0, doc="ring (centreline) radius")
+    r_l: float = setting(2.0, unit="m", gt=0,
+                         doc="ring (centreline) radius (the paper's flight: 1.5)")
     r_x: float = setting(0.5, unit="m", gt=0, doc="tube radius, r_s < r_x < r_l")
     v_max: float = setting(5.0, unit="m/s", gt=0, doc="capture UAV top speed")
     v_e: float = setting(0.5, unit="m/s", gt=0, doc="circulation speed along the ring")
@@ -297,7 +298,8 @@ METHOD_PRESETS: dict[str, dict[str, Any]] = {
         "assignment": "greedy",
         "predict": False,
         "bias_tau": 0.0,
-        "pipeline": {"spacing": "paper", "ring_spacing": 0.0, "k_vel": 0.0, "k3": 2.0,
+        "pipeline": {"r_l": 1.5, "r_c": 4.5, "spacing": "paper", "ring_spacing": 0.0,
+                     "k_vel": 0.0, "k3": 2.0,
                      "tube": "paper", "deficit_ff": False, "accel_ff": 0.0,
                      "spacing_arc": 0.0},
         "game": {"solver": "iterative", "accel_time": 0.03, "lead": 0.1},

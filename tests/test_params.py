@@ -10,9 +10,10 @@ from mission.params import MissionParams, ParamError, from_dict, load_params
 def test_defaults_are_valid_and_match_spec():
     p = MissionParams()
     assert (p.pipeline.r_s, p.pipeline.r_a, p.pipeline.r_l, p.pipeline.r_x) == (
-        0.15, 0.6, 1.5, 0.5)
+        0.15, 0.6, 2.0, 0.5)  # swarmcap's ring; the paper's is 1.5 m (below)
     assert p.pipeline.v_max == 5.0 and p.pipeline.v_e == 0.5
     paper = MissionParams.for_method("paper").pipeline
+    assert (paper.r_l, paper.r_c) == (1.5, 4.5)
     assert (paper.k1, paper.k2, paper.k3, paper.k4) == (1, 3, 2, 1)
     # swarmcap's tube term is linear, 0.5 at r_x - r_s (1.4 / s): see test_pipeline
     assert (p.pipeline.k1, p.pipeline.k2, p.pipeline.k3, p.pipeline.k4) == (1, 3, 0.5, 1)
@@ -49,7 +50,7 @@ def test_load_toml(tmp_path):
 @pytest.mark.parametrize(
     "data, words",
     [
-        ({"pipeline": {"r_x": 1.5}}, ["pipeline.r_x", "1.5", "< r_l"]),
+        ({"pipeline": {"r_x": 2.5}}, ["pipeline.r_x", "2.5", "< r_l"]),
         ({"pipeline": {"r_x": 2.0, "r_l": 1.5}}, ["pipeline.r_x", "2.0", "< r_l"]),
         ({"pipeline": {"r_a": 0.1}}, ["pipeline.r_a", "0.1", "> r_s"]),
         ({"pipeline": {"r_a": 0.15}}, ["pipeline.r_a", "0.15", "> r_s"]),
@@ -110,12 +111,13 @@ def test_kernel_tuple_carries_every_value():
 
 def test_ring_grows_with_the_swarm_only_when_asked():
     ours = MissionParams()
-    assert ours.sized_for(4) == ours  # 4 x 1.2 m fits on the 1.5 m ring
+    assert ours.sized_for(4) == ours  # 4 x 1.2 m fits on the 2 m ring
     big = ours.sized_for(32)
     assert big.pipeline.r_l == pytest.approx(32 * 1.2 / (2 * 3.141592653589793))
-    assert big.pipeline.r_c - big.pipeline.r_l == pytest.approx(ours.pipeline.r_c - 1.5)
+    grown = big.pipeline.r_c - big.pipeline.r_l
+    assert grown == pytest.approx(ours.pipeline.r_c - ours.pipeline.r_l)
     boosted = ours.replace(pipeline={"k_vel": 1.5})
-    assert boosted.sized_for(32).pipeline.k_vel == pytest.approx(1.5 * 1.5 / big.pipeline.r_l)
+    assert boosted.sized_for(32).pipeline.k_vel == pytest.approx(1.5 * 2.0 / big.pipeline.r_l)
     paper = MissionParams.for_method("paper")
     assert paper.sized_for(32) == paper
 

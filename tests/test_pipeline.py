@@ -15,6 +15,7 @@ from mission.params import MissionParams
 from mission.pipeline import capture_points, gaps, pipeline_command, smooth_step, tangent
 
 CENTRE = np.array([1.0, -2.0, 3.0])
+R = MissionParams().pipeline.r_l  # swarmcap's ring radius
 
 
 @given(st.floats(0.0, 5.0), st.floats(0.01, 5.0))
@@ -64,16 +65,16 @@ def test_capture_points_and_tangent():
 @pytest.mark.parametrize("n", [2, 3, 4, 8, 12])
 def test_even_ring_around_still_target_only_circulates(n, spacing):
     p = MissionParams(pipeline=MissionParams().pipeline.__class__(spacing=spacing))
-    pos = ring_positions(n, 1.5, CENTRE, phase=0.4)
+    pos = ring_positions(n, R, CENTRE, phase=0.4)
     cmd, sub = pipeline_command(pos, CENTRE, params=p, return_sub=True)
     assert np.abs(sub[1:]).max() < 1e-9  # u2 = u3 = u4 = 0
     assert np.allclose(cmd, p.pipeline.v_e * tangent(pos, CENTRE))
 
 
 def test_u3_pushes_back_into_the_tube_and_vanishes_on_the_centreline():
-    pos = np.array([[CENTRE[0] + 1.5 + 0.45, CENTRE[1], CENTRE[2]],
-                    [CENTRE[0] - 1.5, CENTRE[1], CENTRE[2] + 0.8],
-                    [CENTRE[0], CENTRE[1] + 1.5, CENTRE[2]]])
+    pos = np.array([[CENTRE[0] + R + 0.45, CENTRE[1], CENTRE[2]],
+                    [CENTRE[0] - R, CENTRE[1], CENTRE[2] + 0.8],
+                    [CENTRE[0], CENTRE[1] + R, CENTRE[2]]])
     _, sub = pipeline_command(pos, CENTRE, ring=[True, True, True], return_sub=True)
     assert sub[2, 0, 0] < -0.5  # outside radially: pushed inwards
     assert sub[2, 1, 2] < -0.99  # above the tube: pushed down, full strength
@@ -85,16 +86,18 @@ def test_linear_tube_term_is_proportional_then_bounded():
     paper = MissionParams.for_method("paper")
     band = lin.pipeline.r_x - lin.pipeline.r_s
     for off, want in ((0.05, 0.05 / band), (0.2, 0.2 / band), (0.45, 1.0)):
-        pos = np.array([[CENTRE[0] + 1.5 + off, CENTRE[1], CENTRE[2]]])
+        pos = np.array([[CENTRE[0] + R + off, CENTRE[1], CENTRE[2]]])
         _, sub = pipeline_command(pos, CENTRE, params=lin, return_sub=True)
         assert sub[2, 0, 0] == pytest.approx(-want) and np.allclose(sub[2, 0, 1:], 0)
-        _, sub_p = pipeline_command(pos, CENTRE, params=paper, return_sub=True)
+        pos_p = pos - [R - paper.pipeline.r_l, 0, 0]  # as far out of the paper's ring
+        _, sub_p = pipeline_command(pos_p, CENTRE, params=paper, return_sub=True)
         if off == 0.05:  # the paper's cubic is flat at the centreline...
             assert abs(sub_p[2, 0, 0]) < 0.5 * want
     # ...and steep halfway out: its slope there, times k3 = 2, is beyond what a vehicle
     # with PX4's 0.24 s dead time follows; the linear term's slope is k3 / band
     x = np.array([0.15, 0.2])
-    s = [pipeline_command(np.array([[CENTRE[0] + 1.5 + o, CENTRE[1], CENTRE[2]]]), CENTRE,
+    r_p = paper.pipeline.r_l
+    s = [pipeline_command(np.array([[CENTRE[0] + r_p + o, CENTRE[1], CENTRE[2]]]), CENTRE,
                           params=paper, return_sub=True)[1][2, 0, 0] for o in x]
     assert 2.0 * abs(s[1] - s[0]) / 0.05 > 8.0
     assert lin.pipeline.k3 / band < 2.0
@@ -116,7 +119,7 @@ def test_spacing_arc_softens_only_a_crowded_ring():
 
 def test_u4_paper_pushes_away_from_the_closer_neighbour():
     a = np.array([0.0, 0.6, np.pi, 1.3 * np.pi])
-    pos = np.stack([1.5 * np.cos(a), 1.5 * np.sin(a), np.zeros(4)], 1) + CENTRE
+    pos = np.stack([R * np.cos(a), R * np.sin(a), np.zeros(4)], 1) + CENTRE
     for spacing in ("paper", "equalise"):
         p = MissionParams().replace(pipeline={"spacing": spacing})
         _, sub = pipeline_command(pos, CENTRE, params=p, return_sub=True)
@@ -144,7 +147,7 @@ def test_commands_bounded_and_finite_for_any_input(points, vt, spacing, duplicat
 
 def test_degenerate_inputs_finite():
     for pos in (np.array([CENTRE]),  # N = 1, at the ring's centre
-                np.array([CENTRE + [1.5, 0, 0]] * 3),  # all at one point on the centreline
+                np.array([CENTRE + [R, 0, 0]] * 3),  # all at one point on the centreline
                 np.array([CENTRE, CENTRE])):
         cmd = pipeline_command(pos, CENTRE)
         assert np.isfinite(cmd).all()
@@ -172,20 +175,20 @@ def test_random_starts_in_the_tube_reach_even_spacing(n, spacing, tol):
         az = np.sort(rng.uniform(0, 2 * np.pi, n))
         # Keep starts apart so nobody starts inside another's safety radius.
         az += 0.3 * np.arange(n)
-        r = 1.5 + rng.uniform(-0.3, 0.3, n)
+        r = R + rng.uniform(-0.3, 0.3, n)
         z = rng.uniform(-0.3, 0.3, n)
         pos = np.stack([r * np.cos(az), r * np.sin(az), z], 1) + CENTRE
         pos, centre = _fly(pos, p, 60.0)
         assert gap_error(pos, np.ones(n, bool), centre) < tol
         d = np.linalg.norm(pos - centre, axis=1)
-        assert (np.abs(d - 1.5) < 0.5).all()
+        assert (np.abs(d - R) < 0.5).all()
 
 
 def test_moving_target_is_followed_only_with_feedforward():
     v = np.array([2.0, 0.0, 0.0])
-    pos = ring_positions(4, 1.5, CENTRE)
+    pos = ring_positions(4, R, CENTRE)
     with_ff, centre = _fly(pos, MissionParams(), 10.0, v)
-    assert (np.abs(np.linalg.norm(with_ff - centre, axis=1) - 1.5) < 0.5).all()
+    assert (np.abs(np.linalg.norm(with_ff - centre, axis=1) - R) < 0.5).all()
     no_ff = MissionParams().replace(pipeline={"feedforward": False})
     without, centre = _fly(pos, no_ff, 10.0, v)
-    assert (np.abs(np.linalg.norm(without - centre, axis=1) - 1.5) > 0.5).any()
+    assert (np.abs(np.linalg.norm(without - centre, axis=1) - R) > 0.5).any()

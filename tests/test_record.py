@@ -212,19 +212,21 @@ def test_two_control_runs_in_one_file_keep_every_tick(recorded_flight, tmp_path)
     path = tmp_path / "two-runs.mcap"
     rec = Recorder(path, cfg, log=None)
     mono = time.monotonic()
-    for run, first in enumerate((0, 150)):
-        for k in range(130):
+    m = min(130, len(full) // 2 - 10)  # ticks per run: the fixture flies until the capture
+    second = len(full) - m
+    for run, first in enumerate((0, second)):
+        for k in range(m):
             r = dataclasses.replace(replay._record(first + k), k=k, t=k * full.dt,
-                                    mono=mono + (run * 130 + k) * full.dt)
+                                    mono=mono + (run * m + k) * full.dt)
             rec.on_tick(r)
     stats = rec.close()
     assert stats["error"] is None
     back = read_recording(path)
-    assert len(back) == 260 and not back.truncated
-    assert np.array_equal(back.position[:130], full.position[:130])
-    assert np.array_equal(back.position[130:], full.position[150:280])
-    assert back.t[0] == back.t[130] == 0.0 and np.all(np.diff(timeline(back)) > 0)
+    assert len(back) == 2 * m and not back.truncated
+    assert np.array_equal(back.position[:m], full.position[:m])
+    assert np.array_equal(back.position[m:], full.position[second:])
+    assert back.t[0] == back.t[m] == 0.0 and np.all(np.diff(timeline(back)) > 0)
     with open(path, "rb") as f:
         scenes = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=[SCENE])]
     fences = [e for s in scenes for e in s["entities"] if e["id"] == "geofence"]
-    assert len(fences) >= 4  # every ~2 s of ticks (260 ticks: 5 forced scenes)
+    assert len(fences) == -(-2 * m // 60)  # a forced scene every 60 ticks of the file

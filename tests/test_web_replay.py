@@ -110,8 +110,9 @@ def test_live_view_code_draws_the_replay(recorded_flight):
             async with Probe(ws + f"?token={view.token}", origin=own) as c:
                 assert await c.wait_for(lambda: "t (s)" in c.gui())
                 slider = c.gui()["t (s)"]
-                await c.update(slider, value=round(r.t0 + 7.5, 2))
-                assert await c.wait_for(lambda: abs(r.cursor - (r.t0 + 7.5)) < 0.01)
+                goal = round(r.t0 + 0.8 * (r.t1 - r.t0), 2)  # into the last fifth of the flight
+                await c.update(slider, value=goal)
+                assert await c.wait_for(lambda: abs(r.cursor - goal) < 0.01)
                 view.update()
                 assert np.allclose(view._frames["c1"].position, rec.position[r.index, 0])
                 # a property that does not exist: dropped and counted, no traceback
