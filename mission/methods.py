@@ -15,16 +15,19 @@ Methods
   vehicle model (mission.predict), the estimator's velocity bias estimated and flown
   out, a linear tube term, PX4's velocity deficit cancelled through the model instead of
   a velocity-error boost, the target's acceleration fed forward, slots no stiffer than
-  1 m of arc, 1.2 m of ring per UAV; its separation filter keeps 0.55 m between any two
+  1 m of arc, a 2 m ring (the paper's is 1.5 m: a fleeing target circles inside the
+  ring by its own lag, and the gap test allows a third more of that on 2 m) grown to
+  1.2 m of ring per UAV; its separation filter keeps 0.55 m between any two
   vehicles (PX4's goal: no pair under 0.5 m) and allows the target to brake or turn at
   4 m/s^2 toward a UAV closing on it; the other methods keep 2 r_s and take the target
   to keep its velocity.
 - `swarmcap-recorded`: `swarmcap` as it flew PX4 SIH in issue 15 (no prediction, the
-  paper's tube term, the velocity-error boost k_vel 1.5, lead 0.1 s, the filter on the
+  paper's 1.5 m ring and tube term, the velocity-error boost k_vel 1.5, lead 0.1 s, the filter on the
   telemetry as it is and keeping 2 r_s): the wobble the vehicle model must reproduce.
 
 Baselines (the paper's "Flux Guidance" and "Least Squares" are not specified, so these
-are what a user would otherwise reach for; both use the same capture test and filter)
+are what a user would otherwise reach for; both use swarmcap's ring size, capture test
+and filter)
 - `pursuit-field`: pure pursuit (full speed at the target) into a potential-field ring
   (radial spring to r_l, circulation, pairwise repulsion to the even-spacing chord).
 - `pn-field`: proportional navigation (full speed along the line of sight plus
