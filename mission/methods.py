@@ -22,8 +22,9 @@ Methods
   4 m/s^2 toward a UAV closing on it; the other methods keep 2 r_s and take the target
   to keep its velocity.
 - `swarmcap-recorded`: `swarmcap` as it flew PX4 SIH in issue 15 (no prediction, the
-  paper's 1.5 m ring and tube term, the velocity-error boost k_vel 1.5, lead 0.1 s, the filter on the
-  telemetry as it is and keeping 2 r_s): the wobble the vehicle model must reproduce.
+  paper's 1.5 m ring and tube term, the velocity-error boost k_vel 1.5, lead 0.1 s, the
+  filter on the telemetry as it is and keeping 2 r_s): the wobble the vehicle model must
+  reproduce.
 
 Baselines (the paper's "Flux Guidance" and "Least Squares" are not specified, so these
 are what a user would otherwise reach for; both use swarmcap's ring size, capture test
