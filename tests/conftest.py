@@ -31,7 +31,7 @@ def ring_positions(n: int, r: float, centre=(0.0, 0.0, 2.0), phase: float = 0.0)
 @pytest.fixture(scope="session")
 def recorded_flight(tmp_path_factory) -> tuple[Path, dict]:
     """(path, summary) of one recorded flight: `gcs.cli.run.fly` with 3 capture UAVs and the
-    target, simulated PX4 vehicles on free loopback ports, until the capture (about 10 s of
+    target, simulated PX4 vehicles on free loopback ports, until the capture (about 7 s of
     mission; up to 25 s, for a loaded machine: a CI run once took over 14 s)."""
     import asyncio
 

@@ -15,7 +15,6 @@ from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 
-import mavsdk
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
@@ -23,15 +22,7 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-_quiet = False
-
-
-def quiet_mavsdk() -> None:
-    """Keep MAVSDK's debug and info lines out of the test output (warnings stay)."""
-    global _quiet
-    if not _quiet:
-        mavsdk.log_subscribe(lambda level, *_: level <= mavsdk.LogLevel.INFO)
-        _quiet = True
+from gcs.flight.link import quiet_mavsdk  # one log subscription per process (see there)
 
 
 def _ephemeral_low() -> int:

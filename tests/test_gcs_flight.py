@@ -705,3 +705,26 @@ def test_an_observer_that_raises_stops_neither_the_heartbeat_nor_the_events():
     faults = [t for t in good.events if "failed" in t]
     assert len(faults) == 2, good.events  # on_event and on_status, once each
     assert "one" in good.events and "two" in good.events and good.status >= 3
+
+
+def test_mavsdks_log_callback_is_set_once_and_the_one_it_replaced_stays_alive():
+    """`mavsdk.log_subscribe` drops the previous callback's ctypes trampoline while
+    MAVSDK's threads may still call it (a test run once segfaulted in c_callback when a
+    second subscription replaced the first): quiet_mavsdk subscribes once per process
+    and keeps what it replaced. In a process of its own, so this one's is not touched."""
+    code = """
+import gc, weakref, mavsdk, mavsdk.logging as ml
+from gcs.flight import link
+mavsdk.log_subscribe(lambda *a: False)  # someone else's, first
+theirs = weakref.ref(ml._log_callback_ref)
+link.quiet_mavsdk()
+ours = ml._log_callback_ref
+link.quiet_mavsdk()
+gc.collect()
+assert ml._log_callback_ref is ours, "subscribed again"
+assert theirs() is not None, "the replaced callback was freed"
+print("ok")
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, cwd=Path(__file__).resolve().parent.parent)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr

@@ -117,7 +117,8 @@ def test_ring_grows_with_the_swarm_only_when_asked():
     grown = big.pipeline.r_c - big.pipeline.r_l
     assert grown == pytest.approx(ours.pipeline.r_c - ours.pipeline.r_l)
     boosted = ours.replace(pipeline={"k_vel": 1.5})
-    assert boosted.sized_for(32).pipeline.k_vel == pytest.approx(1.5 * 2.0 / big.pipeline.r_l)
+    assert boosted.sized_for(32).pipeline.k_vel == pytest.approx(
+        1.5 * ours.pipeline.r_l / big.pipeline.r_l)
     paper = MissionParams.for_method("paper")
     assert paper.sized_for(32) == paper
 

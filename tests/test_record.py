@@ -88,7 +88,7 @@ def test_scene_draws_vehicles_ring_and_fence(recorded_flight):
     path, _ = recorded_flight
     with open(path, "rb") as f:
         scenes = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=[SCENE])]
-    assert len(scenes) > 50  # ~10 Hz over the ~10 s to the capture
+    assert len(scenes) > 50  # ~10 Hz over the ~7 s to the capture
     ids = {e["id"] for s in scenes for e in s["entities"]}
     assert {"vehicle/c1", "vehicle/target", "pipeline", "geofence"} <= ids
     last = {e["id"]: e for e in scenes[-1]["entities"]}
@@ -212,21 +212,21 @@ def test_two_control_runs_in_one_file_keep_every_tick(recorded_flight, tmp_path)
     path = tmp_path / "two-runs.mcap"
     rec = Recorder(path, cfg, log=None)
     mono = time.monotonic()
-    m = min(130, len(full) // 2 - 10)  # ticks per run: the fixture flies until the capture
-    second = len(full) - m
+    span = min(130, len(full) // 2 - 10)  # ticks per run: the fixture flies until the capture
+    second = len(full) - span
     for run, first in enumerate((0, second)):
-        for k in range(m):
+        for k in range(span):
             r = dataclasses.replace(replay._record(first + k), k=k, t=k * full.dt,
-                                    mono=mono + (run * m + k) * full.dt)
+                                    mono=mono + (run * span + k) * full.dt)
             rec.on_tick(r)
     stats = rec.close()
     assert stats["error"] is None
     back = read_recording(path)
-    assert len(back) == 2 * m and not back.truncated
-    assert np.array_equal(back.position[:m], full.position[:m])
-    assert np.array_equal(back.position[m:], full.position[second:])
-    assert back.t[0] == back.t[m] == 0.0 and np.all(np.diff(timeline(back)) > 0)
+    assert len(back) == 2 * span and not back.truncated
+    assert np.array_equal(back.position[:span], full.position[:span])
+    assert np.array_equal(back.position[span:], full.position[second:])
+    assert back.t[0] == back.t[span] == 0.0 and np.all(np.diff(timeline(back)) > 0)
     with open(path, "rb") as f:
         scenes = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=[SCENE])]
     fences = [e for s in scenes for e in s["entities"] if e["id"] == "geofence"]
-    assert len(fences) == -(-2 * m // 60)  # a forced scene every 60 ticks of the file
+    assert len(fences) == -(-2 * span // 60)  # a forced scene every 60 ticks of the file

@@ -367,6 +367,7 @@ class VehicleLink:
 # -- MAVSDK's console output --------------------------------------------------------------------
 
 _quiet = False
+_replaced: list = []  # log callbacks quiet_mavsdk replaced, never freed (see there)
 _last_said: dict[str, float] = {}
 
 
@@ -383,9 +384,16 @@ def _log_filter(level, message, *_) -> bool:
 
 
 def quiet_mavsdk() -> None:
-    """Keep MAVSDK's console output to what an operator should read."""
+    """Keep MAVSDK's console output to what an operator should read.
+
+    Subscribes once per process and keeps whatever callback was there before alive:
+    `mavsdk.log_subscribe` drops the previous callback's ctypes trampoline while MAVSDK's
+    own threads may be calling it, which crashed a test run (a segfault in
+    mavsdk/logging.py's c_callback when a second subscription replaced the first).
+    """
     global _quiet
     if not _quiet:
+        _replaced.append(getattr(mavsdk.logging, "_log_callback_ref", None))
         mavsdk.log_subscribe(_log_filter)
         _quiet = True
 
