@@ -36,10 +36,16 @@ from mission.sim import SimOptions, run_episode, target_vehicle
 from mission.vehicle import N_STATE, vehicle_init_state, vehicle_step
 
 
+def fleeing(r_l: float):
+    """swarmcap against the fleeing target on a ring of r_l (r_c 3 m beyond it, as the
+    default's braking room)."""
+    return variant_params("swarmcap", {"target": {"strategy": "flee"},
+                                       "pipeline": {"r_l": r_l, "r_c": r_l + 3.0}})
+
+
 def still_ring(lag: float, r_l: float, seconds: float = 60.0) -> tuple[float, float]:
     """(RMS offset m, gap-fail share) of the fleeing target inside a still ring of 4."""
-    ring_size = {"r_l": r_l, "r_c": r_l + 3.0}
-    p = variant_params("swarmcap", {"target": {"strategy": "flee"}, "pipeline": ring_size})
+    p = fleeing(r_l)
     kp, tk = p.kernel(), target_kernel(p.target)
     tvp = target_vehicle(p.vehicle.variant(lag=lag).packed(), p.target)
     ang = np.arange(4) * math.pi / 2 + 0.3
@@ -64,8 +70,7 @@ def still_ring(lag: float, r_l: float, seconds: float = 60.0) -> tuple[float, fl
 
 def row(episodes: int, seed: int, told: bool, r_l: float) -> tuple[float, float]:
     """(success rate, mean capture time s) of flee x lag x 1.5 x 4 on a ring of r_l."""
-    p = variant_params("swarmcap", {"target": {"strategy": "flee"},
-                                    "pipeline": {"r_l": r_l, "r_c": r_l + 3.0}})
+    p = fleeing(r_l)
     truth = p.vehicle.variant(lag=1.5)
     if told:
         p = replace(p, vehicle=truth)
