@@ -11,13 +11,15 @@ Prints three measurements (issue 15, items 2 and 4):
    test (+-20 % of even) allows 0.29-0.49 m of offset on the 1.5 m ring and 0.39-0.65 m
    on the 2 m one (depending on the direction);
 2. the robustness row flee x lag x 1.5 x 4 (`mission.sim.run_episode`, episodes seeds
-   S..): on the 1.5 m ring with the mission's model as it is (the fitted vehicle) and
+   S..): with the ring as it flew before the velocity tracker (track_q 0, accel_ff
+   0.7 s), on the 1.5 m ring with the mission's model as it is (the fitted vehicle) and
    told the true lag (what a vehicle model adapted in flight could gain at most), and
-   on the 2 m ring;
+   on the 2 m ring; then swarmcap as it is, on both rings;
 3. the ring wobble against the straight runner (fitted vehicle, N = 4, the last 30 s of a
    30 s hold after the capture, 10 episodes from seed S), over all of it and outside the
    target's turns (its acceleration above 1 m/s^2, and 1 s either side): the runner
-   reverses at the walls at 2.5 m/s, which a vehicle 0.24 s late cannot follow closely.
+   reverses at the walls at 2.5 m/s. Measured twice: before the velocity tracker (PX4's
+   own velocity loop, which follows about 0.7 s late, inside the ring's) and with it.
 """
 
 from __future__ import annotations
@@ -35,12 +37,15 @@ from mission.methods import variant_params
 from mission.sim import SimOptions, run_episode, target_vehicle
 from mission.vehicle import N_STATE, vehicle_init_state, vehicle_step
 
+# The ring law's velocity as it was flown before the velocity tracker (mission.tracker).
+BEFORE = {"track_q": 0.0, "accel_ff": 0.7}
 
-def fleeing(r_l: float):
+
+def fleeing(r_l: float, before: bool = False):
     """swarmcap against the fleeing target on a ring of r_l (r_c 3 m beyond it, as the
-    default's braking room)."""
-    return variant_params("swarmcap", {"target": {"strategy": "flee"},
-                                       "pipeline": {"r_l": r_l, "r_c": r_l + 3.0}})
+    default's braking room); `before`: without the velocity tracker."""
+    ring = {"r_l": r_l, "r_c": r_l + 3.0, **(BEFORE if before else {})}
+    return variant_params("swarmcap", {"target": {"strategy": "flee"}, "pipeline": ring})
 
 
 def still_ring(lag: float, r_l: float, seconds: float = 60.0) -> tuple[float, float]:
@@ -68,9 +73,10 @@ def still_ring(lag: float, r_l: float, seconds: float = 60.0) -> tuple[float, fl
     return float(np.sqrt(np.mean(np.square(off)))), float(np.mean(fail))
 
 
-def row(episodes: int, seed: int, told: bool, r_l: float) -> tuple[float, float]:
+def row(episodes: int, seed: int, told: bool, r_l: float,
+        before: bool) -> tuple[float, float]:
     """(success rate, mean capture time s) of flee x lag x 1.5 x 4 on a ring of r_l."""
-    p = fleeing(r_l)
+    p = fleeing(r_l, before)
     truth = p.vehicle.variant(lag=1.5)
     if told:
         p = replace(p, vehicle=truth)
@@ -80,10 +86,11 @@ def row(episodes: int, seed: int, told: bool, r_l: float) -> tuple[float, float]
     return float(np.mean([r.success for r in res])), float(np.mean(times)) if times else math.nan
 
 
-def runner_wobble(seed: int, episodes: int = 10) -> tuple[float, float, float]:
+def runner_wobble(seed: int, before: bool, episodes: int = 10) -> tuple[float, float, float]:
     """(wobble m, wobble outside the turns m, share of the time in turns) against the
     straight runner: the worst UAV's RMS of its distance to the target minus its mean."""
-    p = variant_params("swarmcap", {"target": {"strategy": "straight"}})
+    p = variant_params("swarmcap", {"target": {"strategy": "straight"},
+                                    "pipeline": BEFORE if before else {}})
     every, quiet, busy_share = [], [], []
     for k in range(episodes):
         r = run_episode(p, 4, seed + k, SimOptions(record_every=1, hold=30.0))
@@ -115,14 +122,19 @@ def main() -> None:
             o, f = still_ring(lag, r_l)
             print(f"still ring of r_l {r_l} m, vehicle lag x {lag}: target {o:.2f} m RMS off "
                   f"centre, gap test failing {100 * f:.0f} % of ticks")
-    for r_l, told in ((1.5, False), (1.5, True), (2.0, False)):
-        s, c = row(args.episodes, args.seed, told, r_l)
+    for r_l, told, before in ((1.5, False, True), (1.5, True, True), (2.0, False, True),
+                              (1.5, False, False), (2.0, False, False)):
+        s, c = row(args.episodes, args.seed, told, r_l, before)
         what = "told the true lag" if told else "the fitted vehicle"
-        print(f"flee x lag x 1.5 x 4, r_l {r_l} m, mission model = {what}: success {s:.2f}, "
-              f"capture {c:.1f} s ({args.episodes} episodes from seed {args.seed})")
-    w, q, b = runner_wobble(args.seed)
-    print(f"straight runner, fitted vehicle x 4: ring wobble {w:.3f} m, outside its turns "
-          f"{q:.3f} m; turning {100 * b:.0f} % of the time (10 episodes from seed {args.seed})")
+        when = "before the tracker" if before else "with the tracker"
+        print(f"flee x lag x 1.5 x 4, {when}, r_l {r_l} m, mission model = {what}: success "
+              f"{s:.2f}, capture {c:.1f} s ({args.episodes} episodes from seed {args.seed})")
+    for before in (True, False):
+        w, q, b = runner_wobble(args.seed, before)
+        when = "before the tracker" if before else "with the tracker"
+        print(f"straight runner, fitted vehicle x 4, {when}: ring wobble {w:.3f} m, outside "
+              f"its turns {q:.3f} m; turning {100 * b:.0f} % of the time (10 episodes from "
+              f"seed {args.seed})")
     print(f"({time.perf_counter() - t0:.0f} s)")
 
 

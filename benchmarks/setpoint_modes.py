@@ -5,8 +5,10 @@
 Flies the circles of the px4-sih-possetpoint flight (R = 1.5 m at 1.5 and 2.5 m/s, and
 at 1.5 m/s around a centre moving 1 m/s) through mission.vehicle's fitted model with
 each setpoint kind of gcs.analysis.setpoints: position + velocity (`pv`, PX4's onboard
-position loop), + acceleration (`pva`), velocity with a ground position loop (`v`), and
-`v` with swarmcap's acceleration lead (`v+lead`, pipeline.accel_ff). Beside each, PX4
+position loop), + acceleration (`pva`), velocity with a ground position loop (`v`),
+`v` with the acceleration lead swarmcap's ring sent before its velocity tracker (`v+lead`,
+0.7 s), and `v` as the ring flies now (`v+track`: predicted over the delay, the mission's
+accel_ff, through mission.tracker with its track_q). Beside each, PX4
 SIH's own figures from the flight's analysis.json (EKF, after the first turn; the model
 was fitted to the velocity-setpoint sysid flight only, never to this one): fitted radius
 and along-track lag.
@@ -47,18 +49,21 @@ def main() -> None:
     px4 = px4_figures(args.data)
     if not px4:
         print(f"(no {args.data / 'analysis.json'}: the model's figures only)")
-    accel_ff = PipelineParams().accel_ff
+    ring = PipelineParams()
+    lead_ff = 0.7  # the ring's acceleration lead before the velocity tracker
     t0 = time.perf_counter()
     print(f"{'circle':8s} {'kind':7s} {'model radius':>13s} {'lag':>7s} {'PX4 radius':>11s} "
           f"{'lag':>7s}")
     for name, speed, cs, dur in CIRCLES:
         for mode in MODES:
-            r = fly_circle(mode, 1.5, speed, cs, dur, accel_ff=accel_ff)
+            ff = ring.accel_ff if mode == "v+track" else lead_ff
+            r = fly_circle(mode, 1.5, speed, cs, dur, accel_ff=ff)
             seg = f"{FLOWN[mode]}_{name}" if mode in FLOWN else ""
             theirs = px4.get(seg)
             px = f"{theirs[0]:9.2f} m {theirs[1]:5.2f} s" if theirs else f"{'-':>11s} {'-':>7s}"
             print(f"{name:8s} {mode:7s} {r.radius:11.2f} m {r.lag_s:5.2f} s {px}")
-    print(f"({time.perf_counter() - t0:.1f} s; v+lead: accel_ff {accel_ff} s)")
+    print(f"({time.perf_counter() - t0:.1f} s; v+lead: accel_ff {lead_ff} s; v+track: "
+          f"accel_ff {ring.accel_ff} s, track_q {ring.track_q:g})")
 
 
 if __name__ == "__main__":

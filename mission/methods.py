@@ -13,11 +13,12 @@ Methods
   assignment, even slots in azimuth order, the safety filter; and, for PX4's 0.24 s
   velocity dead time (issue 15): every vehicle's state predicted over its delay with the
   vehicle model (mission.predict), the estimator's velocity bias estimated and flown
-  out, a linear tube term, PX4's velocity deficit cancelled through the model instead of
-  a velocity-error boost, the target's acceleration fed forward, slots no stiffer than
-  1 m of arc, a 2 m ring (the paper's is 1.5 m: a fleeing target circles inside the
-  ring by its own lag, and the gap test allows a third more of that on 2 m) grown to
-  1.2 m of ring per UAV; its separation filter keeps 0.55 m between any two
+  out, a linear tube term, the ring law's velocity followed through a model-based tracker
+  (mission.tracker: the LQR of PX4's velocity and attitude loops on the predicted state,
+  instead of a velocity-error boost), the target's acceleration fed forward, slots no
+  stiffer than 1 m of arc, a 2 m ring (the paper's is 1.5 m: a fleeing target circles
+  inside the ring by its own lag, and the gap test allows a third more of that on 2 m)
+  grown to 1.2 m of ring per UAV; its separation filter keeps 0.55 m between any two
   vehicles (PX4's goal: no pair under 0.5 m) and allows the target to brake or turn at
   4 m/s^2 toward a UAV closing on it; the other methods keep 2 r_s and take the target
   to keep its velocity.
@@ -60,7 +61,7 @@ RECORDED: dict[str, Any] = {
     "predict": False,
     "bias_tau": 0.0,
     "pipeline": {"r_l": 1.5, "r_c": 4.5, "k3": 2.0, "k_vel": 1.5, "tube": "paper",
-                 "deficit_ff": False,
+                 "deficit_ff": False, "track_q": 0.0,
                  "accel_ff": 0.0, "spacing_arc": 0.0, "ring_spacing": 0.9},
     "game": {"lead": 0.1},
     "safety": {"predicted": False, "separation": 0.0, "obstacle_accel": 0.0},

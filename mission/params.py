@@ -19,6 +19,7 @@ from typing import Any
 
 from mission.declare import SettingError, Settings, build, kernel_type, kernel_values, setting
 from mission.game import GameWeights, conjugate_time
+from mission.tracker import tracker_gains
 from mission.vehicle import VehicleParams
 
 METHODS = ("paper", "swarmcap")
@@ -71,10 +72,15 @@ class PipelineParams(Settings):
                             "r_x - r_s)")
     deficit_ff: bool = setting(True,
                                doc="ring phases: add what PX4's predicted velocity "
-                                   "integrator lacks against the drag (needs predict)")
-    accel_ff: float = setting(0.7, unit="s", ge=0, le=5.0,
+                                   "integrator lacks against the drag (needs predict; "
+                                   "vertical only while track_q > 0)")
+    accel_ff: float = setting(0.2, unit="s", ge=0, le=5.0,
                               doc="ring phases: feed the target's acceleration forward, "
                                   "v_target + accel_ff a_target")
+    track_q: float = setting(300.0, ge=0, le=1e4,
+                             doc="ring phases: weight of the velocity error in the "
+                                 "model-based velocity tracker (mission.tracker; needs "
+                                 "predict), 0: off")
     accel_tau: float = setting(0.05, unit="s", gt=0, le=5.0,
                                doc="filter time of the target's acceleration estimate")
 
@@ -280,6 +286,10 @@ class MissionParams(Settings):
                f"must be < {side / 2:g} m, half the arena's smallest side (arena "
                f"{list(a.lo)}..{list(a.hi)}): the held box would be empty")
 
+    def kernel_extra(self) -> dict[str, Any]:
+        k = tracker_gains(self.vehicle, self.dt, self.pipeline.track_q)
+        return dict(zip(("track_kv", "track_ki", "track_kf", "track_kr"), k, strict=True))
+
     def replace(self, **changes: Any) -> MissionParams:
         """A copy with `changes` (same keys as the TOML file), validated."""
         return from_dict(changes, base=self)
@@ -301,7 +311,7 @@ METHOD_PRESETS: dict[str, dict[str, Any]] = {
         "pipeline": {"r_l": 1.5, "r_c": 4.5, "spacing": "paper", "ring_spacing": 0.0,
                      "k_vel": 0.0, "k3": 2.0,
                      "tube": "paper", "deficit_ff": False, "accel_ff": 0.0,
-                     "spacing_arc": 0.0},
+                     "track_q": 0.0, "spacing_arc": 0.0},
         "game": {"solver": "iterative", "accel_time": 0.03, "lead": 0.1},
         "safety": {"separation": 0.0, "obstacle_accel": 0.0},
     },

@@ -36,8 +36,10 @@ from mission.vehicle import (
     P_DRAG_V,
     P_GAIN,
     RING,
+    S_F,
     S_I,
     S_NW,
+    S_R,
     S_RING,
     vehicle_init_state,
     vehicle_step,
@@ -68,12 +70,14 @@ def predict_states(pstate, pos, vel, active, qp, horizon, pos_out, vel_out, int_
     velocity (its integrator: holding that velocity). A copy starts (again) in steady
     flight at its first measurement. qp: predictor_params(...)."""
     predict_each(pstate, pos, vel, active, qp, np.full(pos.shape[0], horizon), pos_out,
-                 vel_out, int_out)
+                 vel_out, int_out, np.zeros((pos.shape[0], 4)))
 
 
 @njit(cache=True)
-def predict_each(pstate, pos, vel, active, qp, horizons, pos_out, vel_out, int_out):
-    """predict_states with a horizon (N,) per vehicle: each one's own telemetry age."""
+def predict_each(pstate, pos, vel, active, qp, horizons, pos_out, vel_out, int_out, fr_out):
+    """predict_states with a horizon (N,) per vehicle: each one's own telemetry age; also
+    the predicted horizontal thrust acceleration and its rate into fr_out (N, 4: f_x,
+    f_y, f_x', f_y'), which the velocity tracker (mission.tracker) feeds back."""
     n = pos.shape[0]
     sp = np.empty((1, 3))
     sv = np.empty((1, 3))
@@ -96,12 +100,18 @@ def predict_each(pstate, pos, vel, active, qp, horizons, pos_out, vel_out, int_o
                 vel_out[i, a] = vel[i, a]
                 dr = qp[P_DRAG_V] if a == 2 else qp[P_DRAG_H]
                 int_out[i, a] = dr * vel[i, a] / qp[P_GAIN]
+            for a in range(2):
+                fr_out[i, a] = qp[P_DRAG_H] * vel[i, a] / qp[P_GAIN]
+                fr_out[i, 2 + a] = 0.0
             continue
         if horizon <= 0.0:
             for a in range(3):
                 pos_out[i, a] = pos[i, a]
                 vel_out[i, a] = vel[i, a]
                 int_out[i, a] = pstate[i, S_I + a]
+            for a in range(2):
+                fr_out[i, a] = pstate[i, S_F + a]
+                fr_out[i, 2 + a] = pstate[i, S_R + a]
             continue
         for a in range(3):
             sp[0, a] = pos[i, a]
@@ -119,6 +129,9 @@ def predict_each(pstate, pos, vel, active, qp, horizons, pos_out, vel_out, int_o
             pos_out[i, a] = sp[0, a]
             vel_out[i, a] = sv[0, a]
             int_out[i, a] = ss[0, S_I + a]
+        for a in range(2):
+            fr_out[i, a] = ss[0, S_F + a]
+            fr_out[i, 2 + a] = ss[0, S_R + a]
 
 
 @njit(cache=True)

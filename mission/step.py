@@ -10,9 +10,11 @@ extrapolated as far -> the game for every active pursuer -> the ring centre (the
 predicted `lead` ahead by the game against its nearest pursuer, or the target itself)
 -> phases -> assignment when due -> commands per phase (pursuit: v + a_p * accel_time;
 approach: the assigned rotating point; pipeline: the four-term controller), in the ring
-phases the target's acceleration fed forward, the velocity-error boost and PX4's
-velocity deficit cancelled -> geofence -> separation filter (the target counts as an
-obstacle) -> success test (on the measured state) -> the predictor learns the commands.
+phases the target's acceleration fed forward and the velocity-error boost or PX4's
+velocity deficit cancelled (with the tracker, on the vertical axis only) -> geofence ->
+separation filter (the target counts as an obstacle) -> in the ring phases, the allowed
+horizontal velocity through the model-based velocity tracker (mission.tracker) ->
+success test (on the measured state) -> the predictor learns the commands.
 
 Long because the tick is one compiled function in that order, each stage feeding the
 next; the stages themselves live in their modules (game, pipeline, predict, safety).
@@ -57,6 +59,7 @@ from mission.predict import (
     velocity_bias,
 )
 from mission.safety import MARGIN, separation_filter
+from mission.tracker import track_command
 from mission.vehicle import (
     P_DELAY_H,
     P_DRAG_H,
@@ -202,6 +205,7 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
     fpos = np.empty((n, 3))
     fvel = np.empty((n, 3))
     pint = np.zeros((n, 3))
+    pfr = np.zeros((n, 4))
     bias = np.zeros((n, 3))
     ftpos = np.empty(3)
     qp = predictor_params(vp, kp.telemetry_age)
@@ -211,7 +215,7 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
     if run_predictor:
         for i in range(n + 1):
             horizons[i] = kp.telemetry_age + late[i] + vp[P_DELAY_H] + kp.predict_ahead
-        predict_each(pstate, pos, vel, active, qp, horizons[:n], fpos, fvel, pint)
+        predict_each(pstate, pos, vel, active, qp, horizons[:n], fpos, fvel, pint, pfr)
     else:
         fpos[:] = pos
         fvel[:] = vel
@@ -344,12 +348,15 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
     # with deficit_ff, add what the predicted integrator still lacks to hold the
     # commanded velocity against the drag: cmd += (drag cmd / gain - I) / kp (a
     # feed-forward through the model, no extra loop gain).
+    # With track_q, the horizontal axes are left to the velocity tracker instead (no
+    # deficit feed-forward, no boost there), after the safety filters (below).
+    tracked = kp.predict and kp.track_q > 0 and kp.ring != RING_FIELD
     if kp.ring != RING_FIELD:
         for i in range(n):
             if not (active[i] and (ctrl[i] or appr[i])):
                 continue
             if kp.deficit_ff and kp.predict:
-                for a in range(3):
+                for a in range(2 if tracked else 0, 3):
                     dr = vp[P_DRAG_V] if a == 2 else vp[P_DRAG_H]
                     kpa = vp[P_KP_V] if a == 2 else vp[P_KP_H]
                     # The predicted integrator, kept within I_SPAN of what holds the
@@ -359,7 +366,7 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
                     ia = min(max(pint[i, a], hold - I_SPAN), hold + I_SPAN)
                     cmd[i, a] += (dr * cmd[i, a] / vp[P_GAIN] - ia) / kpa
             if kp.k_vel > 0:
-                for a in range(3):
+                for a in range(2 if tracked else 0, 3):
                     cmd[i, a] += kp.k_vel * (cmd[i, a] - pvel[i, a])
             sat3(cmd[i], kp.v_max)
 
@@ -403,6 +410,24 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
             if active[i]:
                 for a in range(3):
                     cmd[i, a] = filtered[i, a]
+
+    # Ring phases, with track_q: the velocity the law wants and the filters allow is
+    # flown through the model-based tracker (mission.tracker, the LQR of PX4's velocity
+    # and attitude loops on the predicted state): the vehicle reaches it sooner, with
+    # little overshoot on the model. Its commands are not filtered again: on a vehicle
+    # unlike the model (60 ms more delay) its overshoot can take a pair inside the
+    # filter's separation (README, Robustness).
+    if tracked:
+        trk = (kp.track_kv, kp.track_ki, kp.track_kf, kp.track_kr)
+        for i in range(n):
+            if not (active[i] and (ctrl[i] or appr[i])):
+                continue
+            for a in range(2):
+                hold = vp[P_DRAG_H] * pvel[i, a] / vp[P_GAIN]
+                ia = min(max(pint[i, a], hold - I_SPAN), hold + I_SPAN)
+                cmd[i, a] = track_command(trk, vp, cmd[i, a], pvel[i, a], ia, pfr[i, a],
+                                          pfr[i, 2 + a])
+            sat3(cmd[i], kp.v_max)
 
     if kp.bias_tau > 0:
         for i in range(n):

@@ -35,6 +35,17 @@ def test_acceleration_lead_in_a_velocity_setpoint_lags_less_than_px4s_own_feed_f
         assert abs(fly_circle("v", 1.5, speed, duration=20.0).lag_s - pv.lag_s) < 0.05
 
 
+def test_the_ring_s_velocity_tracker_flies_the_circle_on_its_radius_without_lag():
+    # predicted over the delay and sent through mission.tracker (1.49 / 1.54 m, -0.02 /
+    # -0.03 s; PX4's own position loop with acceleration feed-forward: 1.19 m, 0.40 s)
+    for speed in (1.5, 2.5):
+        track = fly_circle("v+track", 1.5, speed, duration=20.0)
+        pva = fly_circle("pva", 1.5, speed, duration=20.0)
+        assert abs(track.radius - 1.5) < 0.06 and abs(track.lag_s) < 0.06, track
+        assert abs(track.radius - 1.5) < abs(pva.radius - 1.5)
+        assert abs(track.lag_s) < pva.lag_s
+
+
 def test_acceleration_feed_forward_pushes_without_leaving_the_integrator_changed():
     m = VehicleModel()
     m.reset([0.0, 0.0, 2.0])

@@ -78,13 +78,29 @@ def test_without_the_filter_a_crowded_ring_collides_and_fails_there():
 def test_the_filter_keeps_the_separation_it_is_set_to():
     """swarmcap keeps 0.55 m between any two vehicles (PX4's goal: no pair under 0.5 m);
     with the filter as `paper` has it (2 r_s, the target assumed to keep its velocity),
-    16 UAVs converging on the ring come closer."""
+    16 UAVs converging on the ring come closer (seeds 0-5: 0.64 m against 0.58 m; 0.66 and
+    0.48 m before the velocity tracker)."""
     plain_filter = {"safety": {"separation": 0.0, "obstacle_accel": 0.0}}
     kept = [run_episode(variant_params("swarmcap"), 16, s) for s in range(6)]
     plain = [run_episode(variant_params("swarmcap", plain_filter), 16, s) for s in range(6)]
     assert all(r.success for r in kept + plain)
     closest, closest_plain = (min(r.min_separation for r in x) for x in (kept, plain))
-    assert closest >= 0.5 and closest_plain < 0.5, (closest, closest_plain)
+    assert closest >= 0.5 and closest_plain < closest - 0.05, (closest, closest_plain)
+
+
+def test_the_held_ring_needs_no_filter_corrections_against_a_runner():
+    """Issue 15: corrections should be the exception in steady ring flight. The filter bounds the
+    velocities the ring law wants and the velocity tracker flies them (seeds 0-3: no
+    correction in 30 s; before the tracker, with its deficit feed-forward ahead of the
+    filter, 169-305 per episode, and wobble 0.16-0.18 m against 0.05 m now)."""
+    p = variant_params("swarmcap", {"target": {"strategy": "random"}})
+    before = variant_params("swarmcap", {"target": {"strategy": "random"},
+                                         "pipeline": {"track_q": 0.0, "accel_ff": 0.7}})
+    now = [run_episode(p, 4, s, SimOptions(hold=30.0)) for s in range(4)]
+    then = [run_episode(before, 4, s, SimOptions(hold=30.0)) for s in range(4)]
+    assert all(r.success for r in now + then)
+    assert sum(r.hold_filtered for r in now) <= 4 < 100 < sum(r.hold_filtered for r in then)
+    assert max(r.ring_wobble for r in now) < 0.1 < min(r.ring_wobble for r in then)
 
 
 def test_timeout_is_reported():

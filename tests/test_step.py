@@ -227,7 +227,7 @@ def test_older_telemetry_is_predicted_further_ahead():
     mpos, mvel = np.zeros((n, 3)), np.tile([1.0, 0.0, 0.0], (n, 1))
     out = [np.empty((n, 3)) for _ in range(3)]
     predict_each(np.zeros((n, N_PRED)), mpos, mvel, np.ones(n, bool), qp,
-                 np.array([0.1, 0.4]), *out)
+                 np.array([0.1, 0.4]), *out, np.zeros((n, 4)))
     ahead = out[0][:, 0]
     assert 0.05 < ahead[0] < 0.15 and 0.3 < ahead[1] < 0.5, ahead
 

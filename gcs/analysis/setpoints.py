@@ -11,8 +11,12 @@ the px4-sih-possetpoint flight through `mission.vehicle`'s model in each way:
 - `pva`: the same and a_ref, which PX4 adds to its velocity PID's output;
 - `v`: a velocity, the position loop closed on the ground on telemetry TELEMETRY_AGE
   old, v = v_ref + GROUND_KP (p_ref - p), held over the 30 ms tick;
-- `v+lead`: `v` with the acceleration fed forward as the swarmcap ring does it (the
-  mission's `pipeline.accel_ff`): v_ref + accel_ff a_ref + GROUND_KP (p_ref - p).
+- `v+lead`: `v` with the acceleration fed forward as the swarmcap ring did before its
+  velocity tracker: v_ref + accel_ff a_ref + GROUND_KP (p_ref - p);
+- `v+track`: as the swarmcap ring flies now: the state predicted over the telemetry's
+  age and the dead time with the model (mission.predict), v_d = v_ref + accel_ff a_ref +
+  GROUND_KP (p_ref - p) at that time, sent through the velocity tracker
+  (mission.tracker, weight `track_q`).
 
 PX4 runs its position loop at POSITION_RATE on its own state; what it outputs (v_sp, and
 a_ref with it) passes the model's dead time (delay_h) as a velocity setpoint does, so the
@@ -28,9 +32,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mission.params import PipelineParams
+from mission.predict import N_PRED, advance_predictor, predict_each, predictor_params
+from mission.tracker import track_command, tracker_gains
 from mission.vehicle import VehicleModel, VehicleParams
 
-MODES = ("pv", "pva", "v", "v+lead")
+MODES = ("pv", "pva", "v", "v+lead", "v+track")
 MPC_XY_P = 0.95  # 1/s, PX4's default (read back in the flight)
 MPC_Z_P = 1.0  # 1/s
 GROUND_KP = 1.0  # 1/s, the flight's ground P loop
@@ -60,11 +67,15 @@ def fit_radius(xy: np.ndarray) -> float:
 
 def fly_circle(mode: str, radius: float = 1.5, speed: float = 1.5,
                centre_speed: float = 0.0, duration: float = 25.0,
-               params: VehicleParams | None = None, accel_ff: float = 0.7) -> CircleFlight:
+               params: VehicleParams | None = None, accel_ff: float | None = None,
+               track_q: float | None = None) -> CircleFlight:
     """Fly a horizontal circle of `radius` at `speed` (m/s) around a centre moving along
     +x at `centre_speed` with setpoints of kind `mode`; measured after the first turn.
 
-    The vehicle starts in hover on the circle's start point, as in the flight."""
+    The vehicle starts in hover on the circle's start point, as in the flight. accel_ff
+    (s): the acceleration lead of `v+lead` (default 0.7, the ring's before its tracker)
+    and `v+track` (default the ring's, PipelineParams); track_q: `v+track`'s weight
+    (default the ring's)."""
     if mode not in MODES:
         raise ValueError(f"mode {mode!r}: must be one of {', '.join(MODES)}")
     if radius <= 0 or speed <= 0 or duration <= 0:
@@ -73,6 +84,11 @@ def fly_circle(mode: str, radius: float = 1.5, speed: float = 1.5,
     if duration <= 2 * math.pi / omega:
         raise ValueError(f"duration {duration} s: must exceed one turn "
                          f"({2 * math.pi / omega:.3g} s)")
+    ring = PipelineParams()
+    if accel_ff is None:
+        accel_ff = ring.accel_ff if mode == "v+track" else 0.7
+    if track_q is None:
+        track_q = ring.track_q
     sub = max(1, round(TICK * POSITION_RATE))
     h = TICK / sub
     lag_ticks = max(1, round(TELEMETRY_AGE / h))
@@ -91,6 +107,15 @@ def fly_circle(mode: str, radius: float = 1.5, speed: float = 1.5,
     acc_lag = round(model.params.delay_h / h)
     acc_line = [np.zeros(3)] * (acc_lag + 1)
     history = [model.pos[0].copy()] * (lag_ticks + 1)
+    vhistory = [model.vel[0].copy()] * (lag_ticks + 1)
+    # v+track: the mission's predictor and tracker for this one vehicle
+    vp = model.params.packed()
+    gains = tracker_gains(model.params, TICK, track_q)
+    qp = predictor_params(vp, TELEMETRY_AGE)
+    horizon = np.array([TELEMETRY_AGE + model.params.delay_h])
+    pstate = np.zeros((1, N_PRED))
+    one = np.ones(1, np.bool_)
+    fp, fv, fi, ffr = np.empty((1, 3)), np.empty((1, 3)), np.empty((1, 3)), np.empty((1, 4))
     t = 0.0
     rows = []
     sp_p = sp_v = sp_a = np.zeros(3)
@@ -99,6 +124,15 @@ def fly_circle(mode: str, radius: float = 1.5, speed: float = 1.5,
         _, p_ref, v_ref, a_ref = ref(t)
         if mode in ("pv", "pva"):
             sp_p, sp_v, sp_a = p_ref, v_ref, (a_ref if mode == "pva" else np.zeros(3))
+        elif mode == "v+track":
+            seen_p, seen_v = history[-1 - lag_ticks][None], vhistory[-1 - lag_ticks][None]
+            predict_each(pstate, seen_p, seen_v, one, qp, horizon, fp, fv, fi, ffr)
+            _, p_h, v_h, a_h = ref(t + model.params.delay_h)  # when the command acts
+            cmd = v_h + accel_ff * a_h + GROUND_KP * (p_h - fp[0])
+            for ax in range(2):
+                cmd[ax] = track_command(gains, vp, cmd[ax], fv[0, ax], fi[0, ax], ffr[0, ax],
+                                        ffr[0, 2 + ax])
+            advance_predictor(pstate, seen_p, seen_v, one, cmd[None], qp, TICK)
         else:
             seen = history[-1 - lag_ticks]
             lead = accel_ff * a_ref if mode == "v+lead" else 0.0
@@ -114,7 +148,9 @@ def fly_circle(mode: str, radius: float = 1.5, speed: float = 1.5,
                 model.step(cmd, h)
             t += h
             history.append(model.pos[0].copy())
+            vhistory.append(model.vel[0].copy())
             del history[:-(lag_ticks + 2)]
+            del vhistory[:-(lag_ticks + 2)]
             rows.append((t, *model.pos[0]))
     rows = np.array(rows)
     tt = rows[:, 0]
