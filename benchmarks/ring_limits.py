@@ -33,18 +33,15 @@ import numpy as np
 
 from mission.capture import gap_error
 from mission.evader import evader_command, initial_state, target_kernel, waypoint_array
-from mission.methods import variant_params
+from mission.methods import UNTRACKED_RING, variant_params
 from mission.sim import SimOptions, run_episode, target_vehicle
 from mission.vehicle import N_STATE, vehicle_init_state, vehicle_step
-
-# The ring law's velocity as it was flown before the velocity tracker (mission.tracker).
-BEFORE = {"track_q": 0.0, "accel_ff": 0.7}
 
 
 def fleeing(r_l: float, before: bool = False):
     """swarmcap against the fleeing target on a ring of r_l (r_c 3 m beyond it, as the
     default's braking room); `before`: without the velocity tracker."""
-    ring = {"r_l": r_l, "r_c": r_l + 3.0, **(BEFORE if before else {})}
+    ring = {"r_l": r_l, "r_c": r_l + 3.0, **(UNTRACKED_RING if before else {})}
     return variant_params("swarmcap", {"target": {"strategy": "flee"}, "pipeline": ring})
 
 
@@ -90,7 +87,7 @@ def runner_wobble(seed: int, before: bool, episodes: int = 10) -> tuple[float, f
     """(wobble m, wobble outside the turns m, share of the time in turns) against the
     straight runner: the worst UAV's RMS of its distance to the target minus its mean."""
     p = variant_params("swarmcap", {"target": {"strategy": "straight"},
-                                    "pipeline": BEFORE if before else {}})
+                                    "pipeline": UNTRACKED_RING if before else {}})
     every, quiet, busy_share = [], [], []
     for k in range(episodes):
         r = run_episode(p, 4, seed + k, SimOptions(record_every=1, hold=30.0))

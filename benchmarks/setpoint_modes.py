@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 from gcs.analysis.setpoints import MODES, fly_circle
+from mission.methods import UNTRACKED_RING
 from mission.params import PipelineParams
 
 CIRCLES = (("circ1.5", 1.5, 0.0, 25.0), ("circ2.5", 2.5, 0.0, 20.0), ("ring", 1.5, 1.0, 20.0))
@@ -50,7 +51,7 @@ def main() -> None:
     if not px4:
         print(f"(no {args.data / 'analysis.json'}: the model's figures only)")
     ring = PipelineParams()
-    lead_ff = 0.7  # the ring's acceleration lead before the velocity tracker
+    lead_ff = UNTRACKED_RING["accel_ff"]  # the ring's lead before the velocity tracker
     t0 = time.perf_counter()
     print(f"{'circle':8s} {'kind':7s} {'model radius':>13s} {'lag':>7s} {'PX4 radius':>11s} "
           f"{'lag':>7s}")

@@ -67,6 +67,10 @@ RECORDED: dict[str, Any] = {
     "safety": {"predicted": False, "separation": 0.0, "obstacle_accel": 0.0},
 }
 
+# swarmcap's ring as it flew before the velocity tracker (a `[mission.pipeline]` table):
+# PX4's own velocity loop with its drag deficit cancelled, and a 0.7 s acceleration lead.
+UNTRACKED_RING: dict[str, Any] = {"track_q": 0.0, "accel_ff": 0.7}
+
 VARIANTS: dict[str, dict[str, Any]] = {
     "paper": {"method": "paper"},
     "swarmcap": {"method": "swarmcap"},

@@ -59,7 +59,7 @@ from mission.predict import (
     velocity_bias,
 )
 from mission.safety import MARGIN, separation_filter
-from mission.tracker import track_command
+from mission.tracker import track_horizontal
 from mission.vehicle import (
     P_DELAY_H,
     P_DRAG_H,
@@ -422,11 +422,7 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
         for i in range(n):
             if not (active[i] and (ctrl[i] or appr[i])):
                 continue
-            for a in range(2):
-                hold = vp[P_DRAG_H] * pvel[i, a] / vp[P_GAIN]
-                ia = min(max(pint[i, a], hold - I_SPAN), hold + I_SPAN)
-                cmd[i, a] = track_command(trk, vp, cmd[i, a], pvel[i, a], ia, pfr[i, a],
-                                          pfr[i, 2 + a])
+            track_horizontal(trk, vp, cmd[i], pvel[i], pint[i], pfr[i], I_SPAN)
             sat3(cmd[i], kp.v_max)
 
     if kp.bias_tau > 0:

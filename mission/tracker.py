@@ -66,3 +66,16 @@ def track_command(k, vp, vd, vel, integ, thrust, rate):
     hold = vp[P_DRAG_H] * vd / vp[P_GAIN]
     return vd - (k[0] * (vel - vd) + k[1] * (integ - hold) + k[2] * (thrust - hold)
                  + k[3] * rate)
+
+
+@njit(cache=True)
+def track_horizontal(k, vp, cmd, vel, integ, fr, i_span):
+    """Both horizontal axes of one vehicle's command cmd (3,) through the tracker, in
+    place: vel, integ (3,) its predicted velocity and PX4 integrator, fr (4,) thrust and
+    rate (mission.predict's fr_out row). The integrator is kept within i_span of what
+    holds the velocity (a model copy that ran on commands PX4 did not fly cannot push
+    far)."""
+    for a in range(2):
+        hold = vp[P_DRAG_H] * vel[a] / vp[P_GAIN]
+        ia = min(max(integ[a], hold - i_span), hold + i_span)
+        cmd[a] = track_command(k, vp, cmd[a], vel[a], ia, fr[a], fr[2 + a])

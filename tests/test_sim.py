@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mission.methods import variant_params
+from mission.methods import UNTRACKED_RING, variant_params
 from mission.sim import SimOptions, run_episode, scenario
 from mission.vehicle import EKF_WANDER_STD, VehicleParams
 
@@ -95,7 +95,7 @@ def test_the_held_ring_needs_no_filter_corrections_against_a_runner():
     filter, 169-305 per episode, and wobble 0.16-0.18 m against 0.05 m now)."""
     p = variant_params("swarmcap", {"target": {"strategy": "random"}})
     before = variant_params("swarmcap", {"target": {"strategy": "random"},
-                                         "pipeline": {"track_q": 0.0, "accel_ff": 0.7}})
+                                         "pipeline": UNTRACKED_RING})
     now = [run_episode(p, 4, s, SimOptions(hold=30.0)) for s in range(4)]
     then = [run_episode(before, 4, s, SimOptions(hold=30.0)) for s in range(4)]
     assert all(r.success for r in now + then)

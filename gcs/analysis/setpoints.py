@@ -32,9 +32,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mission.methods import UNTRACKED_RING
 from mission.params import PipelineParams
 from mission.predict import N_PRED, advance_predictor, predict_each, predictor_params
-from mission.tracker import track_command, tracker_gains
+from mission.step import I_SPAN
+from mission.tracker import track_horizontal, tracker_gains
 from mission.vehicle import VehicleModel, VehicleParams
 
 MODES = ("pv", "pva", "v", "v+lead", "v+track")
@@ -86,7 +88,7 @@ def fly_circle(mode: str, radius: float = 1.5, speed: float = 1.5,
                          f"({2 * math.pi / omega:.3g} s)")
     ring = PipelineParams()
     if accel_ff is None:
-        accel_ff = ring.accel_ff if mode == "v+track" else 0.7
+        accel_ff = ring.accel_ff if mode == "v+track" else UNTRACKED_RING["accel_ff"]
     if track_q is None:
         track_q = ring.track_q
     sub = max(1, round(TICK * POSITION_RATE))
@@ -129,9 +131,7 @@ def fly_circle(mode: str, radius: float = 1.5, speed: float = 1.5,
             predict_each(pstate, seen_p, seen_v, one, qp, horizon, fp, fv, fi, ffr)
             _, p_h, v_h, a_h = ref(t + model.params.delay_h)  # when the command acts
             cmd = v_h + accel_ff * a_h + GROUND_KP * (p_h - fp[0])
-            for ax in range(2):
-                cmd[ax] = track_command(gains, vp, cmd[ax], fv[0, ax], fi[0, ax], ffr[0, ax],
-                                        ffr[0, 2 + ax])
+            track_horizontal(gains, vp, cmd, fv[0], fi[0], ffr[0], I_SPAN)
             advance_predictor(pstate, seen_p, seen_v, one, cmd[None], qp, TICK)
         else:
             seen = history[-1 - lag_ticks]
