@@ -44,6 +44,17 @@ def waypoint_array(target) -> np.ndarray:
     return np.asarray(target.waypoints, float).reshape(-1, 3)
 
 
+def slew_limited(prev, cmd, step):
+    """cmd (3,) moved at most `step` (m/s) from prev (None: taken as it is): a target we
+    fly on a vehicle agiler than its own a_max (a PX4 vehicle takes a new velocity at its
+    tilt limit, 6.5 m/s^2 fitted) turns its command at a_max dt per tick instead."""
+    if prev is None:
+        return cmd
+    d = cmd - prev
+    n = float(np.linalg.norm(d))
+    return cmd if n <= step else prev + d * (step / n)
+
+
 @njit(cache=True)
 def initial_state(tk):
     """The strategy's state [heading, waypoint index] at the start (tk: TargetKernel)."""

@@ -68,8 +68,9 @@ RECORDED: dict[str, Any] = {
 }
 
 # swarmcap's ring as it flew before the velocity tracker (a `[mission.pipeline]` table):
-# PX4's own velocity loop with its drag deficit cancelled, and a 0.7 s acceleration lead.
-UNTRACKED_RING: dict[str, Any] = {"track_q": 0.0, "accel_ff": 0.7}
+# PX4's own velocity loop with its drag deficit cancelled, and a 0.7 s acceleration lead
+# (all of the target's acceleration).
+UNTRACKED_RING: dict[str, Any] = {"track_q": 0.0, "accel_ff": 0.7, "accel_coherence": 0.0}
 
 VARIANTS: dict[str, dict[str, Any]] = {
     "paper": {"method": "paper"},

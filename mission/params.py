@@ -77,12 +77,16 @@ class PipelineParams(Settings):
     accel_ff: float = setting(0.2, unit="s", ge=0, le=5.0,
                               doc="ring phases: feed the target's acceleration forward, "
                                   "v_target + accel_ff a_target")
-    track_q: float = setting(300.0, ge=0, le=1e4,
+    track_q: float = setting(1000.0, ge=0, le=1e4,
                              doc="ring phases: weight of the velocity error in the "
                                  "model-based velocity tracker (mission.tracker; needs "
                                  "predict), 0: off")
     accel_tau: float = setting(0.05, unit="s", gt=0, le=5.0,
                                doc="filter time of the target's acceleration estimate")
+    accel_coherence: float = setting(0.4, unit="s", ge=0, le=10.0,
+                                     doc="feed forward only the share of the target's "
+                                         "acceleration that persisted over this time "
+                                         "(‖mean a ‖a‖‖ / mean ‖a‖²), 0: all of it")
 
     def rules(self):
         yield "r_a", self.r_a > self.r_s, f"must be > r_s ({self.r_s})"

@@ -4,12 +4,18 @@ the command computed now starts to act (a Smith-predictor-like compensation).
 PX4 acts on a velocity command delay_h after it is sent, and the telemetry the mission
 reads is `age` old: the state a new command meets lies age + delay_h ahead of the
 measurement, and the commands already sent decide it. Every vehicle has a copy of the
-vehicle model (mission.vehicle) running on the measurement's clock: each tick its
-position and velocity are set to the measurement (its unobservable states, PX4's
-integrator, the attitude and the delay line, run on), the command sent is written into
-its delay line with the delay age + delay (so it acts at the right time), and a scratch
-copy stepped over age + delay_h + `ahead` gives the predicted state. The prediction only
-uses the commands already sent; the model's errors enter through those 0.06 s only.
+vehicle model (mission.vehicle) running on the measurements' clock (the time each was
+taken: the tick's time less its age): each tick the copy is first stepped from the last
+measurement to the new one's time (its unobservable states, PX4's integrator, the
+attitude and the delay line, run on; no step for a sample read again), then a scratch
+copy from the new measurement over age + delay_h + `ahead` gives the predicted state.
+The command sent at tick time t is written into the delay line at t - telemetry_age,
+the copy's delay being telemetry_age + delay_h (predictor_params), so it acts at
+t + delay_h however old each measurement was. Ages vary tick to tick: PX4 streams its
+position at 50 Hz and the mission reads it at 33 Hz (ages 0-20 ms apart); a copy stepped
+by the tick instead would drift by that against its measurements, and its thrust and
+integrator, which the tracker feeds back, with it. The prediction only uses the commands
+already sent; the model's errors enter through those 0.06 s only.
 
 `velocity_bias` estimates a vehicle's velocity-estimate error, which PX4 regulates as if
 it were true: PX4 SIH's EKF2 velocity is off by 0.1-0.3 m/s for seconds while its
@@ -18,9 +24,10 @@ velocity minus the reported position's rate, both through the same first-order f
 (so the rate needs no differencing: the filtered position lags the position by its rate
 times the filter's time).
 
-Per vehicle, a row of N_PRED floats: the model copy's state (N_STATE), a flag (1 once
-the copy follows a measurement), the bias filter's position and velocity (3 + 3) and a
-flag (1 once it has started).
+Per vehicle, a row of N_PRED floats: the model copy's state (N_STATE, its clock the last
+measurement's time), a flag (1 once the copy follows a measurement), the bias filter's
+position and velocity (3 + 3) and a flag (1 once it has started), the last measurement
+(position, velocity: 3 + 3).
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ from mission.vehicle import (
     P_DRAG_V,
     P_GAIN,
     RING,
+    S_CLOCK,
     S_F,
     S_I,
     S_NW,
@@ -43,13 +51,16 @@ from mission.vehicle import (
     S_RING,
     vehicle_init_state,
     vehicle_step,
+    write_command,
 )
 
 PR_READY = N_STATE
 PR_PF = N_STATE + 1
 PR_VF = N_STATE + 4
 PR_BIAS = N_STATE + 7
-N_PRED = N_STATE + 8
+PR_MP = N_STATE + 8
+PR_MV = N_STATE + 11
+N_PRED = N_STATE + 14
 
 
 @njit(cache=True)
@@ -63,21 +74,24 @@ def predictor_params(vp, age):
 
 
 @njit(cache=True)
-def predict_states(pstate, pos, vel, active, qp, horizon, pos_out, vel_out, int_out):
+def predict_states(pstate, pos, vel, active, qp, stamp, horizon, pos_out, vel_out, int_out):
     """Predicted positions, velocities and PX4 velocity integrators (N, 3) `horizon` s
-    after the measurement (pos, vel), from each vehicle's model copy in pstate
-    (N, N_PRED) and the commands it holds; an inactive vehicle predicts constant
-    velocity (its integrator: holding that velocity). A copy starts (again) in steady
-    flight at its first measurement. qp: predictor_params(...)."""
-    predict_each(pstate, pos, vel, active, qp, np.full(pos.shape[0], horizon), pos_out,
-                 vel_out, int_out, np.zeros((pos.shape[0], 4)))
+    after the measurement (pos, vel), taken at time `stamp` (s, the mission's clock),
+    from each vehicle's model copy in pstate (N, N_PRED) and the commands it holds; an
+    inactive vehicle predicts constant velocity (its integrator: holding that velocity).
+    A copy starts (again) in steady flight at its first measurement. qp:
+    predictor_params(...)."""
+    n = pos.shape[0]
+    predict_each(pstate, pos, vel, active, qp, np.full(n, stamp), np.full(n, horizon),
+                 pos_out, vel_out, int_out, np.zeros((n, 4)))
 
 
 @njit(cache=True)
-def predict_each(pstate, pos, vel, active, qp, horizons, pos_out, vel_out, int_out, fr_out):
-    """predict_states with a horizon (N,) per vehicle: each one's own telemetry age; also
-    the predicted horizontal thrust acceleration and its rate into fr_out (N, 4: f_x,
-    f_y, f_x', f_y'), which the velocity tracker (mission.tracker) feeds back."""
+def predict_each(pstate, pos, vel, active, qp, stamps, horizons, pos_out, vel_out, int_out,
+                 fr_out):
+    """predict_states with a stamp and a horizon (N,) per vehicle (each one's telemetry
+    age); also the predicted horizontal thrust acceleration and its rate into fr_out
+    (N, 4: f_x, f_y, f_x', f_y'), which the velocity tracker (mission.tracker) feeds back."""
     n = pos.shape[0]
     sp = np.empty((1, 3))
     sv = np.empty((1, 3))
@@ -93,7 +107,16 @@ def predict_each(pstate, pos, vel, active, qp, horizons, pos_out, vel_out, int_o
             for a in range(3):
                 sv[0, a] = vel[i, a]
             vehicle_init_state(sv, pstate[i:i + 1, :N_STATE], qp)
+            pstate[i, S_CLOCK] = stamps[i]
             pstate[i, PR_READY] = 1.0
+        elif stamps[i] > pstate[i, S_CLOCK]:
+            # On from the last measurement to this one, under the commands sent.
+            _last_command(pstate, i, c)
+            for a in range(3):
+                sp[0, a] = pstate[i, PR_MP + a]
+                sv[0, a] = pstate[i, PR_MV + a]
+            vehicle_step(sp, sv, pstate[i:i + 1, :N_STATE], c, w,
+                         stamps[i] - pstate[i, S_CLOCK], qp)
         if not active[i]:
             for a in range(3):
                 pos_out[i, a] = pos[i, a] + vel[i, a] * max(horizon, 0.0)
@@ -104,6 +127,9 @@ def predict_each(pstate, pos, vel, active, qp, horizons, pos_out, vel_out, int_o
                 fr_out[i, a] = qp[P_DRAG_H] * vel[i, a] / qp[P_GAIN]
                 fr_out[i, 2 + a] = 0.0
             continue
+        for a in range(3):
+            pstate[i, PR_MP + a] = pos[i, a]
+            pstate[i, PR_MV + a] = vel[i, a]
         if horizon <= 0.0:
             for a in range(3):
                 pos_out[i, a] = pos[i, a]
@@ -120,10 +146,7 @@ def predict_each(pstate, pos, vel, active, qp, horizons, pos_out, vel_out, int_o
             ss[0, k] = pstate[i, k]
         # The command after the last one sent is unknown: hold the last (it cannot act
         # within the delay anyway).
-        nw = int(ss[0, S_NW])
-        base = S_RING + 4 * ((max(nw, 1) - 1) % RING)
-        for a in range(3):
-            c[0, a] = ss[0, base + 1 + a] if nw > 0 else 0.0
+        _last_command(pstate, i, c)
         vehicle_step(sp, sv, ss, c, w, horizon, qp)
         for a in range(3):
             pos_out[i, a] = sp[0, a]
@@ -134,22 +157,26 @@ def predict_each(pstate, pos, vel, active, qp, horizons, pos_out, vel_out, int_o
             fr_out[i, 2 + a] = ss[0, S_R + a]
 
 
+@njit(cache=True, inline="always")
+def _last_command(pstate, i, out):
+    """The last command in vehicle i's delay line into out (1, 3) (zero if none)."""
+    nw = int(pstate[i, S_NW])
+    base = S_RING + 4 * ((max(nw, 1) - 1) % RING)
+    for a in range(3):
+        out[0, a] = pstate[i, base + 1 + a] if nw > 0 else 0.0
+
+
 @njit(cache=True)
-def advance_predictor(pstate, pos, vel, active, cmd, qp, dt):
-    """After the tick: step every active copy from the measurement by dt under the
-    command just sent (written into its delay line, where it acts age + delay_h on)."""
-    sp = np.empty((1, 3))
-    sv = np.empty((1, 3))
-    c = np.empty((1, 3))
-    w = np.zeros((1, 3))
-    for i in range(pos.shape[0]):
+def record_commands(pstate, active, cmd, qp, t, telemetry_age):
+    """After the tick at time t: every active copy learns the command it was sent, which
+    acts delay_h after t (written at t - telemetry_age: the copy's delay is
+    telemetry_age + delay_h). No earlier than its clock: a copy's clock is its last
+    measurement's time, t - age with age >= telemetry_age."""
+    for i in range(pstate.shape[0]):
         if not active[i] or pstate[i, PR_READY] == 0.0:
             continue
-        for a in range(3):
-            sp[0, a] = pos[i, a]
-            sv[0, a] = vel[i, a]
-            c[0, a] = cmd[i, a]
-        vehicle_step(sp, sv, pstate[i:i + 1, :N_STATE], c, w, dt, qp)
+        when = max(t - telemetry_age, pstate[i, S_CLOCK])
+        write_command(pstate, i, when, cmd[i, 0], cmd[i, 1], cmd[i, 2], qp)
 
 
 @njit(cache=True)

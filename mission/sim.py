@@ -74,6 +74,11 @@ class SimOptions:
     min_spacing: float = 1.0  # m, between initial positions
     # s: age of the state the mission sees (PX4 SIH over MAVLink: ~15 ms link + 5 ms)
     telemetry_delay: float = 0.02
+    # Hz: the telemetry is a stream at this rate, sampled by the ticks (our simulated PX4
+    # vehicles stream LOCAL_POSITION_NED at 50 Hz, the mission ticks at 33 Hz: ages
+    # telemetry_delay + 0..20 ms, as the ground station's loop sees them); 0: a fresh
+    # sample every tick.
+    telemetry_rate: float = 50.0
     # Estimator wander: each vehicle's velocity estimate is off by an Ornstein-Uhlenbeck
     # error (std per axis m/s, correlation time s) that PX4 regulates and the mission
     # sees; positions stay true (EKF2 follows GNSS). Off by default; EKF_WANDER_* is
@@ -151,20 +156,22 @@ def _record(k, t, pos, tpos, centre, phase, rec_t, rec_pos, rec_target, rec_cent
 
 
 @njit(cache=True)
-def _delayed(hist, head, lag, frac, out):
-    """The history (L, M, 3) sample `lag + frac` ticks before slot `head`, linearly
-    interpolated, into out (M, 3)."""
+def _delayed(hist, head, back, out):
+    """Each body m's history (L, M, 3) sample back[m] ticks (fractional) before slot
+    `head`, linearly interpolated, into out (M, 3)."""
     L = hist.shape[0]
-    a = (head - lag) % L
-    b = (head - lag - 1) % L
     for i in range(out.shape[0]):
+        lag = int(math.floor(back[i] + 1e-9))
+        frac = back[i] - lag
+        a = (head - lag) % L
+        b = (head - lag - 1) % L
         for k in range(3):
             out[i, k] = (1.0 - frac) * hist[a, i, k] + frac * hist[b, i, k]
 
 
 @njit(cache=True)
 def run_episode_kernel(kp, tk, vp, tvp, mvp, waypoints, pos0, tpos0, seed, t_max, noise_std,
-                       gust_std, gust_tau, ekf_std, ekf_tau, delay, hold, window,
+                       gust_std, gust_tau, ekf_std, ekf_tau, delay, rate, hold, window,
                        record_every, path, metrics, rec_t, rec_pos, rec_target, rec_centre,
                        rec_phase):
     """One episode from pos0 / tpos0 at rest; returns the number of recorded samples.
@@ -195,10 +202,16 @@ def run_episode_kernel(kp, tk, vp, tvp, mvp, waypoints, pos0, tpos0, seed, t_max
         for i in range(n + 1):
             for k in range(3):
                 ekf[i, k] = ekf_std[k] * np.random.standard_normal()
-    # Telemetry delay: the last L ticks' states (positions, estimated velocities).
-    lag = int(math.floor(delay / kp.dt + 1e-9))
-    frac = delay / kp.dt - lag
-    L = lag + 2
+    # Telemetry: the state `delay` old, or with a stream rate the stream's latest sample
+    # at least `delay` old (each body's stream at its own phase): the last L ticks'
+    # states (positions, estimated velocities).
+    period = 1.0 / rate if rate > 0 else 0.0
+    stream_phase = np.zeros(n + 1)
+    if rate > 0:
+        for m in range(n + 1):
+            stream_phase[m] = period * np.random.random()
+    L = int(math.floor((delay + period) / kp.dt + 1e-9)) + 2
+    back = np.full(n + 1, delay / kp.dt)
     hpos = np.empty((L, n + 1, 3))
     hvel = np.empty((L, n + 1, 3))
     for q in range(L):
@@ -306,8 +319,13 @@ def run_episode_kernel(kp, tk, vp, tvp, mvp, waypoints, pos0, tpos0, seed, t_max
                 hvel[head, i, a] = vel[i, a] + ekf[i, a]
         for a in range(3):
             hvel[head, n, a] = tvel[0, a] + ekf[n, a]
-        _delayed(hpos, head, lag, frac, mp)
-        _delayed(hvel, head, lag, frac, mv)
+        if rate > 0:
+            for m in range(n + 1):
+                s_m = t - delay - stream_phase[m]
+                ages[m] = delay + s_m - period * math.floor(s_m / period + 1e-9)
+                back[m] = ages[m] / kp.dt
+        _delayed(hpos, head, back, mp)
+        _delayed(hvel, head, back, mv)
         head = (head + 1) % L
         for i in range(n):
             for a in range(3):
@@ -427,6 +445,9 @@ def run_episode(params: MissionParams, n: int, seed: int,
     opt = options or SimOptions()
     if not (0.0 <= opt.telemetry_delay <= 1.0):
         raise ValueError(f"telemetry_delay = {opt.telemetry_delay}: must be in [0, 1] s")
+    if not (opt.telemetry_rate == 0.0 or 1.0 <= opt.telemetry_rate <= 1000.0):
+        raise ValueError(f"telemetry_rate = {opt.telemetry_rate}: must be 0 (every tick) "
+                         "or in [1, 1000] Hz")
     if opt.hold < 0 or opt.wobble_window <= 0:
         raise ValueError("hold must be >= 0 and wobble_window > 0")
     params = params.sized_for(n)
@@ -451,7 +472,8 @@ def run_episode(params: MissionParams, n: int, seed: int,
                            int(seed) % (2**32), float(t_max), float(opt.noise_std),
                            float(opt.gust_std), float(opt.gust_tau),
                            np.asarray(opt.ekf_std, float), np.asarray(opt.ekf_tau, float),
-                           float(opt.telemetry_delay), float(opt.hold),
+                           float(opt.telemetry_delay), float(opt.telemetry_rate),
+                           float(opt.hold),
                            float(opt.wobble_window), int(opt.record_every), path, metrics,
                            rec_t, rec_pos, rec_target, rec_centre, rec_phase)
     rec = opt.record_every > 0

@@ -52,10 +52,10 @@ from mission.pipeline import (
 )
 from mission.predict import (
     N_PRED,
-    advance_predictor,
     bias_filter,
     predict_each,
     predictor_params,
+    record_commands,
     velocity_bias,
 )
 from mission.safety import MARGIN, separation_filter
@@ -80,7 +80,9 @@ F_RING_ANGLE, F_DWELL, F_CAPTURED, F_CAPTURE_TIME, F_STARTED, F_K = range(6)
 F_TVEL, F_TACC, F_TSEEN = 6, 9, 12
 F_TBIAS = 13  # the target's velocity-bias filter (7 slots, mission.predict.bias_filter)
 F_LAST_T, F_HOLD, F_HOLD_T = 20, 21, 22  # the last tick's time; the hold the filter plans
-N_FSTATE = 23
+F_TAGE = 23  # the age of the target's last measurement
+F_TACC_S, F_TACC_M = 24, 27  # the means of its acceleration a |a| (3) and |a|^2 (1)
+N_FSTATE = 28
 # m/s^2: how far the predicted PX4 integrator may stray from holding the measured
 # velocity (a 5 m/s step takes it about 2 m/s^2 away, briefly).
 I_SPAN = 2.5
@@ -179,24 +181,54 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
     for a in range(3):
         tvel[a] = tvel_m[a] - tbias[a]
 
-    # The target's acceleration, from its velocity estimates (first-order filtered,
-    # bounded by the braking the filter counts on).
+    # The target's acceleration, from its velocity estimates over the time between their
+    # samples (a 50 Hz stream read at 33 Hz: 20 or 40 ms, or the same sample again),
+    # first-order filtered, bounded by the braking the filter counts on.
+    t_age = ages[n] if math.isfinite(ages[n]) else kp.telemetry_age
+    fresh = True
+    span = kp.dt
     if fstate[F_TSEEN] > 0 and target_known:
-        g = 1.0 - math.exp(-kp.dt / max(kp.accel_tau, 1e-6))
-        for a in range(3):
-            acc = (tvel[a] - fstate[F_TVEL + a]) / kp.dt
-            fstate[F_TACC + a] += g * (acc - fstate[F_TACC + a])
+        span = kp.dt + fstate[F_TAGE] - t_age
+        fresh = span > 0.25 * kp.dt
+        if fresh:
+            g = 1.0 - math.exp(-span / max(kp.accel_tau, 1e-6))
+            for a in range(3):
+                acc = (tvel[a] - fstate[F_TVEL + a]) / span
+                fstate[F_TACC + a] += g * (acc - fstate[F_TACC + a])
     elif not target_known:
         for a in range(3):
             fstate[F_TACC + a] = 0.0
-    for a in range(3):
-        fstate[F_TVEL + a] = tvel[a]
+    if fresh:
+        for a in range(3):
+            fstate[F_TVEL + a] = tvel[a]
+        fstate[F_TAGE] = t_age
+    else:
+        fstate[F_TAGE] += kp.dt
     fstate[F_TSEEN] = 1.0 if target_known else 0.0
     tacc = fstate[F_TACC:F_TACC + 3]
     an = math.sqrt(tacc[0] ** 2 + tacc[1] ** 2 + tacc[2] ** 2)
     if an > kp.a_max:
         for a in range(3):
             tacc[a] *= kp.a_max / an
+        an = kp.a_max
+    # What of it persists: |mean a |a|| / mean |a|^2 over accel_coherence s (1 for a
+    # turn or a braking, soon after it starts; near 0 for a target dithering or circling
+    # at full speed, as one fleeing from the ring's centre does: fed forward, that sets
+    # the ring into a limit cycle).
+    coherence = 1.0
+    if kp.accel_coherence > 0 and target_known:
+        if fresh:
+            g = 1.0 - math.exp(-span / kp.accel_coherence)
+            for a in range(3):
+                fstate[F_TACC_S + a] += g * (tacc[a] * an - fstate[F_TACC_S + a])
+            fstate[F_TACC_M] += g * (an * an - fstate[F_TACC_M])
+        sn = math.sqrt(fstate[F_TACC_S] ** 2 + fstate[F_TACC_S + 1] ** 2
+                       + fstate[F_TACC_S + 2] ** 2)
+        if fstate[F_TACC_M] > 1e-9:
+            coherence = min(1.0, sn / fstate[F_TACC_M])
+    else:
+        for a in range(4):
+            fstate[F_TACC_S + a] = 0.0
 
     # The state each command meets: predicted over the delay (for the control with
     # `predict`, for the geofence and the separation filter with `predicted`), or as
@@ -212,10 +244,14 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
     velocity_bias(pstate, pos, vel, active, kp.bias_tau, kp.dt, bias)
     run_predictor = kp.predict or kp.predicted
     horizons = np.zeros(n + 1)  # each vehicle's, then the target's
+    stamps = np.empty(n)  # when each measurement was taken
     if run_predictor:
         for i in range(n + 1):
             horizons[i] = kp.telemetry_age + late[i] + vp[P_DELAY_H] + kp.predict_ahead
-        predict_each(pstate, pos, vel, active, qp, horizons[:n], fpos, fvel, pint, pfr)
+        for i in range(n):
+            stamps[i] = t - kp.telemetry_age - late[i]
+        predict_each(pstate, pos, vel, active, qp, stamps, horizons[:n], fpos, fvel, pint,
+                     pfr)
     else:
         fpos[:] = pos
         fvel[:] = vel
@@ -330,7 +366,7 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
     # vehicles' velocity lags a change by about that long.
     ffv = np.empty(3)
     for a in range(3):
-        ffv[a] = tvel[a] + kp.accel_ff * tacc[a]
+        ffv[a] = tvel[a] + kp.accel_ff * coherence * tacc[a]
     pursuit_kernel(kp, ppos, pvel, ptpos, tvel, a_p, purs, cmd)
     sub[:] = 0.0
     if kp.ring == RING_FIELD:
@@ -447,7 +483,7 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
                 phase[i] = CAPTURED
     # The predictor learns the commands sent.
     if run_predictor:
-        advance_predictor(pstate, pos, vel, active, cmd, qp, kp.dt)
+        record_commands(pstate, active, cmd, qp, t, kp.telemetry_age)
     return fstate[F_CAPTURED] > 0
 
 

@@ -235,6 +235,31 @@ def _mean_delayed(state, i, r, nw, lo, hi, k0, k1, out):
     return r
 
 
+@njit(cache=True, inline="always")
+def write_command(state, i, t, c0, c1, c2, p):
+    """Vehicle i's command (c0, c1, c2) from local time t on (or the last entry's time,
+    if later): clamped as PX4 does, written into the delay line unless equal to the last."""
+    vhm = p[P_V_H_MAX]
+    ch = math.sqrt(c0 * c0 + c1 * c1)
+    if ch > vhm:
+        s = vhm / ch
+        c0, c1 = c0 * s, c1 * s
+    c2 = min(max(c2, -p[P_V_DN_MAX]), p[P_V_UP_MAX])
+    nw = int(state[i, S_NW])
+    if nw == 0:  # a zeroed state: commanded zero since ever
+        state[i, S_RING] = T_PAST
+        nw = 1
+    last = S_RING + 4 * ((nw - 1) % RING)
+    if c0 != state[i, last + 1] or c1 != state[i, last + 2] or c2 != state[i, last + 3]:
+        slot = S_RING + 4 * (nw % RING)
+        state[i, slot] = max(t, state[i, last])
+        state[i, slot + 1] = c0
+        state[i, slot + 2] = c1
+        state[i, slot + 3] = c2
+        nw += 1
+    state[i, S_NW] = nw
+
+
 @njit(cache=True)
 def vehicle_step(pos, vel, state, cmd, wind, dt, p):
     """Advance N vehicles by dt in place: cmd is held over [clock, clock + dt] and reaches
@@ -263,30 +288,11 @@ def vehicle_step(pos, vel, state, cmd, wind, dt, p):
     gv = gn * ((1.0 - bv) / drv if drv > 0.0 else h)
     ahmax, aup, adn = p[P_A_H_MAX], p[P_A_UP_MAX], p[P_A_DN_MAX]
     dly_h, dly_v = p[P_DELAY_H], p[P_DELAY_V]
-    vhm, vum, vdm = p[P_V_H_MAX], p[P_V_UP_MAX], p[P_V_DN_MAX]
     cd = np.empty(3)
     for i in range(pos.shape[0]):
-        # Clamp the command as PX4 does and write it into the delay line.
-        c0, c1, c2 = cmd[i, 0], cmd[i, 1], cmd[i, 2]
-        ch = math.sqrt(c0 * c0 + c1 * c1)
-        if ch > vhm:
-            s = vhm / ch
-            c0, c1 = c0 * s, c1 * s
-        c2 = min(max(c2, -vdm), vum)
         t0 = state[i, S_CLOCK]
+        write_command(state, i, t0, cmd[i, 0], cmd[i, 1], cmd[i, 2], p)
         nw = int(state[i, S_NW])
-        if nw == 0:  # a zeroed state: commanded zero since ever
-            state[i, S_RING] = T_PAST
-            nw = 1
-        last = S_RING + 4 * ((nw - 1) % RING)
-        if c0 != state[i, last + 1] or c1 != state[i, last + 2] or c2 != state[i, last + 3]:
-            slot = S_RING + 4 * (nw % RING)
-            state[i, slot] = t0
-            state[i, slot + 1] = c0
-            state[i, slot + 2] = c1
-            state[i, slot + 3] = c2
-            nw += 1
-        state[i, S_NW] = nw
         rh = max(int(state[i, S_RH]), nw - RING)
         rv = max(int(state[i, S_RV]), nw - RING)
         x0, x1, x2 = pos[i, 0], pos[i, 1], pos[i, 2]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mission.evader import evader_command, target_kernel, waypoint_array
+from mission.evader import evader_command, slew_limited, target_kernel, waypoint_array
 from mission.geofence import target_box
 from mission.params import MissionParams
 
@@ -87,3 +87,17 @@ def test_game_target_flies_its_own_capability_whatever_the_pursuers_method():
                    np.ones(1, bool), waypoint_array(slow.target), np.zeros(2), out)
     # a_e is bounded by the target's own a_max: |cmd - v| <= a_max accel_time
     assert np.linalg.norm(out) <= 0.5 * slow.target.accel_time + 1e-9
+
+
+def test_a_flown_targets_command_turns_within_its_own_acceleration_limit():
+    """The ground station flies the target on a PX4 vehicle (its tilt limit allows 6.5
+    m/s^2): its command moves at most a_max dt per tick, so a fleeing target dithering
+    at full speed realises its own a_max, not the airframe's."""
+    prev, cmd = np.array([2.5, 0.0, 0.0]), np.array([-2.5, 0.0, 0.0])
+    step = 4.0 * 0.03
+    out = slew_limited(prev, cmd, step)
+    assert np.linalg.norm(out - prev) == pytest.approx(step)
+    assert out[0] < prev[0] and out[1] == 0.0
+    small = prev + np.array([0.0, 0.05, 0.0])
+    assert np.array_equal(slew_limited(prev, small, step), small)
+    assert np.array_equal(slew_limited(None, cmd, step), cmd)

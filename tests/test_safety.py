@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numba import njit
 
-from mission.predict import N_PRED, advance_predictor, predict_states, predictor_params
+from mission.predict import N_PRED, predict_states, predictor_params, record_commands
 from mission.safety import (
     MARGIN,
     braking_speed,
@@ -210,7 +210,8 @@ def _fly_fitted(p0, goals, chase, active, icmd, steps, vp, qp, horizon, age_tick
         mp, mv = hp[k % (age_ticks + 1)].copy(), hv[k % (age_ticks + 1)].copy()
         _aim(mp, goals, chase, active, icmd, cmd)
         if horizon > 0:
-            predict_states(pstate, mp, mv, active, qp, horizon, pp, pv, pi)
+            predict_states(pstate, mp, mv, active, qp, (k - age_ticks) * DT, horizon, pp,
+                           pv, pi)
             for i in range(n):
                 if not active[i]:
                     pp[i] = mp[i] + horizon * mv[i]
@@ -222,7 +223,7 @@ def _fly_fitted(p0, goals, chase, active, icmd, steps, vp, qp, horizon, age_tick
             if not active[i]:
                 out[i] = icmd[i]
         if horizon > 0:
-            advance_predictor(pstate, mp, mv, active, out, qp, DT)
+            record_commands(pstate, active, out, qp, k * DT, age_ticks * DT)
         for _ in range(3):
             p_old = p.copy()
             v_old = v.copy()

@@ -103,6 +103,34 @@ def test_the_held_ring_needs_no_filter_corrections_against_a_runner():
     assert max(r.ring_wobble for r in now) < 0.1 < min(r.ring_wobble for r in then)
 
 
+def test_a_target_fleeing_from_the_rings_centre_does_not_set_it_into_a_limit_cycle():
+    """Inside the ring the fleeing target's push (normalised to full speed) flips with
+    the ring's asymmetry: its acceleration dithers at ~1.3 Hz. Fed forward whole, the
+    dither set the ring into a limit cycle (the ground station's flights: 0.13 m); fed
+    forward only as far as it persists (accel_coherence), the ring holds (0.08 m; the
+    worst of seeds 3000-3015). Seed 3000: the target ends pressed against its box's
+    ceiling, with 50 Hz telemetry."""
+    opt = SimOptions(hold=80.0, telemetry_rate=50.0)
+    now = run_episode(variant_params("swarmcap", {"target": {"strategy": "flee"}}), 4,
+                      3000, opt)
+    whole = run_episode(variant_params("swarmcap", {"target": {"strategy": "flee"},
+                                                    "pipeline": {"accel_coherence": 0.0}}),
+                        4, 3000, opt)
+    assert now.success and whole.success
+    assert now.ring_wobble < 0.1 and whole.ring_wobble > 0.12, (now.ring_wobble,
+                                                                 whole.ring_wobble)
+
+
+def test_telemetry_read_from_a_stream_is_felt_and_checked():
+    p = variant_params("swarmcap")
+    a = run_episode(p, 4, 2, SimOptions(telemetry_rate=0.0))
+    b = run_episode(p, 4, 2, SimOptions(telemetry_rate=50.0))
+    assert a.success and b.success and a.capture_time != b.capture_time
+    for bad in (-1.0, 0.5, 5000.0):
+        with pytest.raises(ValueError, match="telemetry_rate"):
+            run_episode(p, 4, 2, SimOptions(telemetry_rate=bad))
+
+
 def test_timeout_is_reported():
     r = run_episode(variant_params("swarmcap"), 4, 1, SimOptions(timeout=1.0))
     assert not r.success and r.fail_reason == "timeout" and abs(r.duration - 1.0) < 0.05

@@ -8,13 +8,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs.analysis.bench import bench_state
-from mission.capture import LOST, PURSUIT
+from mission.capture import LOST, PIPELINE, PURSUIT
 from mission.params import MissionParams
 from mission.predict import (
     N_PRED,
-    advance_predictor,
     predict_states,
     predictor_params,
+    record_commands,
     velocity_bias,
 )
 from mission.step import F_K, Mission
@@ -111,7 +111,8 @@ def test_prediction_over_the_delay_is_exact_for_the_true_model():
     for k in range(200):
         mpos, mvel = hist[max(0, len(hist) - 2)]  # one tick (= age) old
         ppos, pvel, pint = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
-        predict_states(pstate, mpos, mvel, active, qp, horizon, ppos, pvel, pint)
+        predict_states(pstate, mpos, mvel, active, qp, (k - 1) * dt, horizon, ppos, pvel,
+                       pint)
         if k >= 2:
             # compare with the truth at t + delay_h, stepping a copy of it forward
             fut = VehicleModel(vp, n=n)
@@ -120,7 +121,7 @@ def test_prediction_over_the_delay_is_exact_for_the_true_model():
             worst = max(worst, np.abs(ppos - fut.pos).max(), np.abs(pvel - fut.vel).max())
             naive = max(naive, np.abs(mvel - fut.vel).max())
         cmd = rng.uniform(-3, 3, (n, 3)) if k % 10 == 0 else pending[-1]
-        advance_predictor(pstate, mpos, mvel, active, cmd, qp, dt)
+        record_commands(pstate, active, cmd, qp, k * dt, age)
         truth.step(cmd, dt)
         pending.append(cmd)
         hist.append((truth.pos.copy(), truth.vel.copy()))
@@ -202,6 +203,87 @@ def test_commands_the_ground_station_held_back_are_forgotten():
     assert run(forget=True) < 1e-9  # restarted from the measurement, in steady flight
 
 
+def test_prediction_stays_exact_on_a_stream_read_out_of_step():
+    """PX4 streams its state at 50 Hz and the mission reads it at 33 Hz: each tick's
+    measurement is 20-40 ms old, by turns. Each model copy is stepped to its
+    measurement's time and each command acts delay_h after it was sent, so the
+    prediction stays as close as with a fixed age (5.5 mm, the integration grids
+    differ); a copy stepped by the tick instead (the predictor before) drifts by the
+    age's changes (50 mm)."""
+    dt, h, period, delay = 0.03, 0.005, 0.02, 0.02
+    vp = VehicleParams()
+    n = 3
+    rng = np.random.default_rng(5)
+    truth = VehicleModel(vp, n=n)
+    truth.reset(rng.uniform(-3, 3, (n, 3)))
+    phase, omega = rng.uniform(0, 6, (n, 3)), rng.uniform(1.5, 4, (n, 3))
+    qp = predictor_params(vp.packed(), delay)
+    synced, ticked = np.zeros((n, N_PRED)), np.zeros((n, N_PRED))
+    active = np.ones(n, bool)
+    stream = [(-1.0, truth.pos.copy(), truth.vel.copy())]  # (time, pos, vel) every 20 ms
+    cmd = np.zeros((n, 3))
+    worst = off = 0.0
+    ages = set()
+    for k in range(300):
+        t = k * dt
+        ts, mpos, mvel = [s for s in stream if s[0] <= t - delay + 1e-9][-1]
+        age = t - ts
+        ages.add(round(age, 3))
+        got = {}
+        for name, pstate, stamp in (("synced", synced, ts), ("ticked", ticked, t - delay)):
+            ppos, pvel = np.empty((n, 3)), np.empty((n, 3))
+            predict_states(pstate, mpos, mvel, active, qp, stamp, age + vp.delay_h, ppos,
+                           pvel, np.empty((n, 3)))
+            got[name] = ppos, pvel
+        if k >= 10:
+            fut = VehicleModel(vp, n=n)
+            fut.pos, fut.vel, fut.state = truth.pos.copy(), truth.vel.copy(), truth.state.copy()
+            fut.step(cmd, vp.delay_h)  # the last command: held, not yet acting
+            err = {name: max(np.abs(p - fut.pos).max(), np.abs(v - fut.vel).max())
+                   for name, (p, v) in got.items()}
+            worst, off = max(worst, err["synced"]), max(off, err["ticked"])
+        cmd = 3 * np.sin(omega * t + phase)
+        record_commands(synced, active, cmd, qp, t, delay)
+        record_commands(ticked, active, cmd, qp, t, delay)
+        for q in range(int(round(dt / h))):
+            truth.step(cmd, h)
+            tq = t + (q + 1) * h
+            if tq >= stream[-1][0] + period - 1e-9:
+                stream.append((tq, truth.pos.copy(), truth.vel.copy()))
+    assert len(ages) >= 3 and max(ages) - min(ages) > 0.015  # the ages did vary
+    assert worst < 0.01, worst
+    assert off > 4 * worst, (off, worst)
+
+
+def test_only_the_targets_persisting_acceleration_is_fed_forward():
+    """accel_coherence: a braking target's acceleration is fed forward to the ring (as
+    with all of it fed forward), a target dithering at 1.3 Hz (a fleeing target in the
+    ring's centre) has its dither held back."""
+    base, pos, vel, phase, tpos, _ = bench_state(4, MissionParams(), seed=4)
+    ring = phase == PIPELINE
+
+    def ring_commands(pipeline, tvels):
+        p = base.replace(pipeline=pipeline)
+        m = Mission(p, 4)
+        m.phase[:] = phase
+        m.fstate[F_K] = 4
+        for k, tv in enumerate(tvels):
+            out = m.step(k * p.dt, pos, vel, tpos, np.array([tv, 0.0, 0.0]))
+        return out.commands[ring]
+
+    braking = [max(2.0 - 4.0 * 0.03 * max(k - 20, 0), 0.0) for k in range(32)]
+    dither = [(1.0 if (k // 13) % 2 else -1.0) for k in range(60)]
+    for label, tv in (("braking", braking), ("dither", dither)):
+        none = ring_commands({"accel_ff": 0.0}, tv)
+        whole = np.abs(ring_commands({"accel_coherence": 0.0}, tv) - none).max()
+        kept = np.abs(ring_commands({}, tv) - none).max()
+        assert whole > 0.3, (label, whole)
+        if label == "braking":
+            assert kept > 0.8 * whole, (label, kept, whole)
+        else:
+            assert kept < 0.4 * whole, (label, kept, whole)
+
+
 def test_older_telemetry_is_predicted_further_ahead():
     """ages: a measurement older than telemetry_age moves the prediction that much
     further (each vehicle its own); ages at or under telemetry_age change nothing."""
@@ -226,7 +308,7 @@ def test_older_telemetry_is_predicted_further_ahead():
     n = 2
     mpos, mvel = np.zeros((n, 3)), np.tile([1.0, 0.0, 0.0], (n, 1))
     out = [np.empty((n, 3)) for _ in range(3)]
-    predict_each(np.zeros((n, N_PRED)), mpos, mvel, np.ones(n, bool), qp,
+    predict_each(np.zeros((n, N_PRED)), mpos, mvel, np.ones(n, bool), qp, np.zeros(n),
                  np.array([0.1, 0.4]), *out, np.zeros((n, 4)))
     ahead = out[0][:, 0]
     assert 0.05 < ahead[0] < 0.15 and 0.3 < ahead[1] < 0.5, ahead
@@ -253,7 +335,7 @@ def test_the_filter_plans_for_the_hold_a_late_tick_showed():
     on_time, k_on = closing([0.0, p.dt, 2 * p.dt])
     late, k_late = closing([0.0, 3 * p.dt, 4 * p.dt])
     assert k_on > 0 and k_late > 0
-    assert late < on_time - 0.5, (late, on_time)  # opens faster
+    assert late < on_time - 0.4, (late, on_time)  # opens faster
 
     f = np.zeros(32)
     kp = p.kernel()

@@ -34,7 +34,7 @@ import numpy as np
 
 from mission.methods import UNTRACKED_RING
 from mission.params import PipelineParams
-from mission.predict import N_PRED, advance_predictor, predict_each, predictor_params
+from mission.predict import N_PRED, predict_each, predictor_params, record_commands
 from mission.step import I_SPAN
 from mission.tracker import track_horizontal, tracker_gains
 from mission.vehicle import VehicleModel, VehicleParams
@@ -128,11 +128,12 @@ def fly_circle(mode: str, radius: float = 1.5, speed: float = 1.5,
             sp_p, sp_v, sp_a = p_ref, v_ref, (a_ref if mode == "pva" else np.zeros(3))
         elif mode == "v+track":
             seen_p, seen_v = history[-1 - lag_ticks][None], vhistory[-1 - lag_ticks][None]
-            predict_each(pstate, seen_p, seen_v, one, qp, horizon, fp, fv, fi, ffr)
+            stamp = np.array([t - lag_ticks * h])
+            predict_each(pstate, seen_p, seen_v, one, qp, stamp, horizon, fp, fv, fi, ffr)
             _, p_h, v_h, a_h = ref(t + model.params.delay_h)  # when the command acts
             cmd = v_h + accel_ff * a_h + GROUND_KP * (p_h - fp[0])
             track_horizontal(gains, vp, cmd, fv[0], fi[0], ffr[0], I_SPAN)
-            advance_predictor(pstate, seen_p, seen_v, one, cmd[None], qp, TICK)
+            record_commands(pstate, one, cmd[None], qp, t, TELEMETRY_AGE)
         else:
             seen = history[-1 - lag_ticks]
             lead = accel_ff * a_ref if mode == "v+lead" else 0.0

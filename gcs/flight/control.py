@@ -24,7 +24,13 @@ import numpy as np
 from gcs.config import GcsConfig
 from gcs.flight.tick import Event, TickRecord, frozen
 from mission.capture import PHASE_NAMES
-from mission.evader import evader_command, initial_state, target_kernel, waypoint_array
+from mission.evader import (
+    evader_command,
+    initial_state,
+    slew_limited,
+    target_kernel,
+    waypoint_array,
+)
 from mission.step import Mission, StepOutput
 
 __all__ = ["Control", "LinkTarget"]
@@ -76,6 +82,7 @@ class Control:
         self._tk = target_kernel(cfg.mission.target)
         self._wp = waypoint_array(cfg.mission.target)
         self._tstate = initial_state(self._tk)
+        self._tcmd: np.ndarray | None = None  # the target's last command (None: not flown)
         self._prev: TickRecord | None = None
         self._target_known: bool | None = None
         self._no_timesync: set[str] = set()  # links said not to answer TIMESYNC
@@ -154,10 +161,16 @@ class Control:
                 cmd = np.zeros(3)
                 evader_command(self._kp, self._tk, tpos, tvel, pos, vel, active, self._wp,
                                self._tstate, cmd)
+                # Within the target's own acceleration limit, whatever vehicle flies it.
+                cmd = slew_limited(self._tcmd if self._tcmd is not None else tvel, cmd,
+                                   self._tk.a_max * self._kp.dt)
                 self.target_link.send_velocity(cmd)
-                tcmd = cmd
+                tcmd = self._tcmd = cmd
+            else:
+                self._tcmd = None
         else:  # held: PX4 flies none of these, the mission's prediction must not count them
             self.mission.forget_commands()
+            self._tcmd = None
         compute = time.monotonic() - now
 
         allp = np.vstack([pos[active], tpos])
