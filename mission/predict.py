@@ -170,13 +170,12 @@ def _last_command(pstate, i, out):
 def record_commands(pstate, active, cmd, qp, t, telemetry_age):
     """After the tick at time t: every active copy learns the command it was sent, which
     acts delay_h after t (written at t - telemetry_age: the copy's delay is
-    telemetry_age + delay_h). No earlier than its clock: a copy's clock is its last
-    measurement's time, t - age with age >= telemetry_age."""
+    telemetry_age + delay_h; its clock, the last measurement's time t - age with age >=
+    telemetry_age, is never later)."""
     for i in range(pstate.shape[0]):
         if not active[i] or pstate[i, PR_READY] == 0.0:
             continue
-        when = max(t - telemetry_age, pstate[i, S_CLOCK])
-        write_command(pstate, i, when, cmd[i, 0], cmd[i, 1], cmd[i, 2], qp)
+        write_command(pstate, i, t - telemetry_age, cmd[i, 0], cmd[i, 1], cmd[i, 2], qp)
 
 
 @njit(cache=True)

@@ -80,7 +80,7 @@ F_RING_ANGLE, F_DWELL, F_CAPTURED, F_CAPTURE_TIME, F_STARTED, F_K = range(6)
 F_TVEL, F_TACC, F_TSEEN = 6, 9, 12
 F_TBIAS = 13  # the target's velocity-bias filter (7 slots, mission.predict.bias_filter)
 F_LAST_T, F_HOLD, F_HOLD_T = 20, 21, 22  # the last tick's time; the hold the filter plans
-F_TAGE = 23  # the age of the target's last measurement
+F_TSTAMP = 23  # when the target's last measurement was taken (mission time, s)
 F_TACC_S, F_TACC_M = 24, 27  # the means of its acceleration a |a| (3) and |a|^2 (1)
 N_FSTATE = 28
 # m/s^2: how far the predicted PX4 integrator may stray from holding the measured
@@ -184,11 +184,11 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
     # The target's acceleration, from its velocity estimates over the time between their
     # samples (a 50 Hz stream read at 33 Hz: 20 or 40 ms, or the same sample again),
     # first-order filtered, bounded by the braking the filter counts on.
-    t_age = ages[n] if math.isfinite(ages[n]) else kp.telemetry_age
+    stamp = t - (ages[n] if math.isfinite(ages[n]) else kp.telemetry_age)
     fresh = True
     span = kp.dt
     if fstate[F_TSEEN] > 0 and target_known:
-        span = kp.dt + fstate[F_TAGE] - t_age
+        span = stamp - fstate[F_TSTAMP]
         fresh = span > 0.25 * kp.dt
         if fresh:
             g = 1.0 - math.exp(-span / max(kp.accel_tau, 1e-6))
@@ -201,9 +201,7 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
     if fresh:
         for a in range(3):
             fstate[F_TVEL + a] = tvel[a]
-        fstate[F_TAGE] = t_age
-    else:
-        fstate[F_TAGE] += kp.dt
+        fstate[F_TSTAMP] = stamp
     fstate[F_TSEEN] = 1.0 if target_known else 0.0
     tacc = fstate[F_TACC:F_TACC + 3]
     an = math.sqrt(tacc[0] ** 2 + tacc[1] ** 2 + tacc[2] ** 2)
