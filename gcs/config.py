@@ -105,6 +105,18 @@ class FlightConfig(Settings):
                                          "take-off altitude")
     landing_timeout: float = setting(60.0, unit="s", ge=1.0, le=600.0,
                                      doc="longest wait for every vehicle to land and disarm")
+    starved_overruns: int = setting(3, ge=0, le=100,
+                                    doc="control ticks missed (overruns) within 2 s that "
+                                        "make the loop starved: every vehicle is held, as "
+                                        "for a stall (0: never)")
+    state_rate: float = setting(50.0, unit="Hz", ge=5.0, le=250.0,
+                                doc="LOCAL_POSITION_NED asked of every vehicle (the state "
+                                    "the mission reads)")
+    attitude_rate: float = setting(10.0, unit="Hz", ge=1.0, le=250.0,
+                                   doc="ATTITUDE_QUATERNION asked of every vehicle (the view, "
+                                       "the recording)")
+    quiet_streams: bool = setting(True, doc="turn off the streams of PX4's offboard link the "
+                                            "ground station does not read (gcs.flight.streams)")
 
     def rules(self):
         yield ("battery_land", self.battery_land < self.low_battery,

@@ -47,10 +47,13 @@ _A = 6378137.0
 _E2 = 6.69437999014e-3
 
 
+_SWAP = np.array([1, 0, 2])
+_FLIP = np.array([1.0, 1.0, -1.0])
+
+
 def enu_to_ned(v) -> np.ndarray:
     """(east, north, up) -> (north, east, down); works on (3,) and (n, 3)."""
-    a = np.asarray(v, dtype=np.float64)
-    return np.stack([a[..., 1], a[..., 0], -a[..., 2]], axis=-1)
+    return np.asarray(v, dtype=np.float64)[..., _SWAP] * _FLIP
 
 
 def ned_to_enu(v) -> np.ndarray:

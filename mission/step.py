@@ -38,6 +38,7 @@ from mission.capture import (
     success_condition,
     update_phases,
 )
+from mission.direct import Direct
 from mission.game import KRYLOV, iterative_batch, riccati_batch, shift_grid_kernel
 from mission.geofence import fence_clamp
 from mission.params import MissionParams
@@ -87,6 +88,7 @@ N_FSTATE = 28
 # velocity (a 5 m/s step takes it about 2 m/s^2 away, briefly).
 I_SPAN = 2.5
 MAX_LATE = 0.5  # s: the most a measurement's age can add to the prediction horizon
+BLIND_TICKS = 3  # blind_age is never under this many periods of lateness
 # A tick that came late (the ground station missed ticks) held the last commands longer
 # than dt: the separation filter plans for the longest hold of the last HOLD_MEMORY s,
 # up to MAX_HOLD.
@@ -119,6 +121,18 @@ def new_outputs(n):
 def keep_apart(kp):
     """The distance the separation filter keeps: safety.separation, at least 2 r_s."""
     return max(2.0 * kp.r_s, kp.separation)
+
+
+def blind_age(kp) -> float:
+    """s: the oldest state the mission flies a vehicle on (the ground station holds one
+    older: gcs.flight.control). Beyond telemetry_age + sqrt(reserve / a_max), what two
+    vehicles can do unseen at a_max (a_max late^2, the margin the filter adds for late
+    states) exceeds the separation's reserve over the collision distance (reserve =
+    keep_apart - 2 r_s): the filter could no longer promise 2 r_s for that pair. At least
+    BLIND_TICKS periods late, at most MAX_LATE. Defaults: 0.02 + sqrt(0.25 / 4.5) = 0.26 s."""
+    reserve = max(keep_apart(kp) - 2.0 * kp.r_s, 0.0)
+    late = min(max(math.sqrt(reserve / kp.a_max), BLIND_TICKS * kp.dt), MAX_LATE)
+    return kp.telemetry_age + late
 
 
 @njit(cache=True)
@@ -515,6 +529,7 @@ class Mission:
         self.params = (params or MissionParams()).sized_for(n)
         self._kp = self.params.kernel()
         self._vp = self.params.vehicle.packed()
+        self._kernel = Direct(step_kernel)  # the arrays it is given are normalised below
         self.reset()
 
     def reset(self) -> None:
@@ -543,16 +558,20 @@ class Mission:
         vel = np.ascontiguousarray(vel, float)
         if pos.shape != (n, 3) or vel.shape != (n, 3):
             raise ValueError(f"pos, vel: expected shape ({n}, 3), got {pos.shape}, {vel.shape}")
-        active = np.ones(n, np.bool_) if active is None else np.asarray(active, np.bool_)
+        active = (np.ones(n, np.bool_) if active is None
+                  else np.ascontiguousarray(active, np.bool_).reshape(n))
         tpos = np.ascontiguousarray(tpos, float).reshape(3)
         tvel = np.ascontiguousarray(tvel, float).reshape(3)
         ages = (np.full(n + 1, self._kp.telemetry_age) if ages is None
                 else np.ascontiguousarray(ages, float).reshape(n + 1))
-        cmd, centre, pred, a_p, conv, iters, sub, info = new_outputs(n)
-        captured = step_kernel(self._kp, self._vp, float(t), pos, vel, active, tpos, tvel,
-                               bool(target_known), self.phase, self.assigned, self.fstate,
-                               self.ap_grid, self.ae_grid, self.pstate, cmd, centre, pred,
-                               a_p, conv, iters, sub, info, ages)
+        cmd, centre, pred, a_p = (np.zeros((n, 3)), np.zeros(3), np.zeros((n, 3)),
+                                  np.zeros((n, 3)))
+        conv, iters, sub, info = (np.zeros(n, np.bool_), np.zeros(n, np.int64),
+                                  np.zeros((4, n, 3)), np.zeros(N_INFO, np.int64))
+        captured = self._kernel(self._kp, self._vp, float(t), pos, vel, active, tpos, tvel,
+                                bool(target_known), self.phase, self.assigned, self.fstate,
+                                self.ap_grid, self.ae_grid, self.pstate, cmd, centre, pred,
+                                a_p, conv, iters, sub, info, ages)
         return StepOutput(
             commands=cmd, phase=self.phase.copy(), assigned=self.assigned.copy(),
             centre=centre, predicted=pred, converged=conv, iterations=iters, sub=sub,
@@ -560,6 +579,11 @@ class Mission:
             capture_time=float(self.fstate[F_CAPTURE_TIME]), filtered=int(info[I_FILTERED]),
             fenced=int(info[I_FENCED]), reassigned=bool(info[I_ASSIGNED]),
         )
+
+    @property
+    def blind_age(self) -> float:
+        """s: a state older than this is not flown on (module function blind_age)."""
+        return blind_age(self._kp)
 
     def forget_commands(self) -> None:
         """The commands of the last ticks were not flown (the ground station held): the

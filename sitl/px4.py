@@ -26,6 +26,8 @@ import subprocess
 import time
 from pathlib import Path
 
+import numpy as np
+
 AIRFRAME = "10040"  # 10040_sihsim_quadx
 
 
@@ -61,12 +63,59 @@ def start_instances(build: Path, n: int, work: Path, fresh: bool = False,
         if speed_factor:
             env["PX4_SIM_SPEED_FACTOR"] = f"{speed_factor:g}"
         log = open(folder / "px4.log", "ab")  # noqa: SIM115 (lives as long as the process)
+        log.write(f"{START_MARK} {time.strftime('%Y-%m-%d %H:%M:%S')}\n".encode())
+        log.flush()
         procs.append(subprocess.Popen(
             [str(build / "bin" / "px4"), "-i", str(i), "-d", str(build / "etc")], cwd=folder,
             env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
             start_new_session=True))
     (work / "pids").write_text("".join(f"{p.pid}\n" for p in procs))
     return procs
+
+
+DISPLAY_BASE_PORT = 19410  # SIH's display link of instance i sends to 19410 + i
+READY_LINE = "Startup script returned successfully"
+START_MARK = "--- swarmcap px4: instance started"
+
+
+def quiet_links(build: Path, work: Path, n: int, keep_qgc: bool = False,
+                timeout: float = 30.0) -> list[str]:
+    """Stop the MAVLink links of each instance that nobody here listens to: the camera
+    and gimbal links, the QGroundControl link (18570 + i, which streams ~360 messages a
+    second to 14550) unless `keep_qgc`, and SIH's 200 Hz HIL_ACTUATOR_CONTROLS on its
+    display link (its HIL_STATE_QUATERNION stays, with a HEARTBEAT added: armed and mode,
+    for --states, gcs.cli.sitl). Measured here: each
+    instance takes about 2 % of a core less. Returns the instances it could not reach
+    (not started within `timeout`)."""
+    client = build / "bin" / "px4-mavlink"
+    missed = []
+    deadline = time.monotonic() + timeout
+    for i in range(n):
+        log = work / f"instance_{i}" / "px4.log"
+        while READY_LINE not in _text(log) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        if READY_LINE not in _text(log):
+            missed.append(f"instance {i}")
+            continue
+        commands = [["stop", "-u", str(14280 + i)], ["stop", "-u", str(13030 + i)],
+                    ["stream", "-u", str(19450 + i), "-s", "HIL_ACTUATOR_CONTROLS",
+                     "-r", "0"],
+                    ["stream", "-u", str(19450 + i), "-s", "HEARTBEAT", "-r", "2"]]
+        if not keep_qgc:
+            commands.append(["stop", "-u", str(18570 + i)])
+        for c in commands:
+            subprocess.run([str(client), "--instance", str(i), *c], cwd=work / f"instance_{i}",
+                           stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL, timeout=10, check=False)
+    return missed
+
+
+def _text(path: Path) -> str:
+    """The log of the instance's last start."""
+    try:
+        return path.read_text(errors="replace").rpartition(START_MARK)[2]
+    except OSError:
+        return ""
 
 
 def stop_instances(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
@@ -83,3 +132,80 @@ def stop_instances(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
         deadline = time.monotonic() + wait
         while time.monotonic() < deadline and any(p.poll() is None for p in alive):
             time.sleep(0.05)
+
+
+# -- the vehicles' true state, from SIH's display link ------------------------------------
+
+class Truth:
+    """Every instance's true state as SIH sends it on its display link (19410 + i):
+    HIL_STATE_QUATERNION (25 Hz) for the position, HEARTBEAT (quiet_links asks for it
+    there) for armed and mode. `read()` gives `swarmcap sitl --states`' vehicles list:
+    world ENU = `spawns[i]` + the offset from where the vehicle first reported (on the
+    ground, at boot), as the ground station's configuration places it."""
+
+    def __init__(self, n: int, spawns: list[tuple[float, float, float]],
+                 host: str = "127.0.0.1") -> None:
+        import socket
+
+        from pymavlink.dialects.v20 import common as mav
+
+        self.spawns = [np.array(s, float) for s in spawns]
+        self._socks = []
+        for i in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind((host, DISPLAY_BASE_PORT + i))
+            s.setblocking(False)
+            self._socks.append(s)
+        self._mav = [mav.MAVLink(None) for _ in range(n)]
+        for m in self._mav:
+            m.robust_parsing = True
+        self._origin: list = [None] * n
+        self.position = [np.full(3, np.nan) for _ in range(n)]
+        self.armed = [False] * n
+        self.mode = ["UNKNOWN"] * n
+
+    def poll(self) -> None:
+        """Read what has arrived (non-blocking)."""
+        from mission.frames import GeoRef
+        from sitl.modes import Mode
+
+        for i, s in enumerate(self._socks):
+            while True:
+                try:
+                    data = s.recv(65535)
+                except (BlockingIOError, OSError):
+                    break
+                for msg in self._mav[i].parse_buffer(data) or []:
+                    kind = msg.get_type()
+                    if kind == "HIL_STATE_QUATERNION":
+                        lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
+                        if self._origin[i] is None:
+                            self._origin[i] = GeoRef(lat, lon, alt)
+                        self.position[i] = self.spawns[i] + self._origin[i].to_enu(lat, lon,
+                                                                                  alt)
+                    elif kind == "HEARTBEAT" and msg.autopilot != 0:
+                        self.armed[i] = bool(msg.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
+                        try:
+                            self.mode[i] = Mode(msg.custom_mode).name
+                        except ValueError:
+                            self.mode[i] = f"custom {msg.custom_mode:#x}"
+
+    def read(self) -> list[dict]:
+        self.poll()
+        return [{"sysid": i + 1, "position_enu": [round(float(c), 3) for c in p],
+                 "armed": a, "mode": m}
+                for i, (p, a, m) in enumerate(zip(self.position, self.armed, self.mode,
+                                                  strict=True))]
+
+    def close(self) -> None:
+        for s in self._socks:
+            s.close()
+
+
+def ulogs(work: Path, n: int, since: float) -> dict[int, list[str]]:
+    """Each instance's ULog files written since `since` (epoch s): {system id: paths}."""
+    out = {}
+    for i in range(n):
+        logs = sorted((work / f"instance_{i}" / "log").glob("*/*.ulg"))
+        out[i + 1] = [str(p) for p in logs if p.stat().st_mtime >= since]
+    return out

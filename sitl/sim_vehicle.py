@@ -45,7 +45,7 @@ from sitl.faults import WEAK_HEIGHT, Faults, LinkGate
 from sitl.params import ParamStore
 from sitl.protocols import MISSION_MESSAGES, PARAM_MESSAGES, handle_mission, handle_param
 from sitl.spec import VehicleSpec
-from sitl.telemetry import STREAMS, Telemetry
+from sitl.telemetry import FIXED, STREAMS, Telemetry
 
 __all__ = ["SimVehicle", "Truth"]
 
@@ -301,7 +301,9 @@ class SimVehicle:
 
     def build(self, name: str):
         """A fresh message of stream `name`."""
-        return getattr(self.telemetry, STREAMS[name][2])()
+        method = STREAMS[name][2]
+        return (getattr(self.telemetry, method)() if method is not None
+                else self.telemetry.filler(name))
 
     def stream_name(self, msg_id: int) -> str | None:
         for name, (mid, _, _) in STREAMS.items():
@@ -309,10 +311,14 @@ class SimVehicle:
                 return name
         return None
 
+    def stream_rates(self) -> dict[str, float]:
+        """Each stream's rate now, Hz (0: off)."""
+        return {name: 1.0 / p if p > 0 else 0.0 for name, p in self._periods.items()}
+
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
         """MAV_CMD_SET_MESSAGE_INTERVAL: -1 off, 0 default, else the interval (us)."""
         name = self.stream_name(msg_id)
-        if name is None or math.isnan(interval_us):
+        if name is None or name in FIXED or math.isnan(interval_us):
             return False
         if interval_us < 0:
             self._periods[name] = 0.0

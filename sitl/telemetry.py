@@ -1,7 +1,8 @@
 """Telemetry of a simulated PX4: the MAVLink messages it streams, built from an Autopilot.
 
-Each stream has PX4-like default rate for an offboard (onboard-mode) link; the ground
-station may change rates with MAV_CMD_SET_MESSAGE_INTERVAL. SYS_STATUS carries the
+Each stream has PX4's default rate for an offboard (onboard-mode) link, PX4's whole set
+(about 400 messages a second); the ground station may change rates with
+MAV_CMD_SET_MESSAGE_INTERVAL, as it does with PX4. SYS_STATUS carries the
 sensor bits MAVSDK 4 turns into its Health (gyro, accel, mag calibration from their
 health bits; global and local position from GPS present + healthy; armable from
 PREARM_CHECK healthy); HOME_POSITION gives is_home_position_ok. With vision as the
@@ -24,7 +25,7 @@ from mission.frames import GeoRef, enu_to_ned, euler_from_accel, quaternion_from
 from sitl.autopilot import Autopilot
 from sitl.modes import base_mode
 
-__all__ = ["STREAMS", "Telemetry"]
+__all__ = ["FIXED", "STREAMS", "Telemetry"]
 
 S = mav  # MAV_SYS_STATUS_* bits
 SENSORS = (S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -59,6 +60,7 @@ class Telemetry:
         self.mav = mavlink
         self._att = (0.0, 0.0, 0.0)  # last (t, roll, pitch), for body rates
         self._rates = (0.0, 0.0)
+        self._fillers: dict = {}
 
     def _ms(self) -> int:
         return int(self.ap.t * 1000) & 0xFFFFFFFF
@@ -195,21 +197,94 @@ class Telemetry:
             0x0001, 0x5358_0000_0000_0000 | system_id)
 
 
-# name: (message id, default rate in Hz, Telemetry method). Rates as PX4's onboard mode
-# streams them on the offboard API port, rounded: position and attitude at 50 Hz.
-STREAMS: dict[str, tuple[int, float, str]] = {
+    # -- the rest of PX4's onboard-mode set: what nobody on the ground reads, sent at
+    # PX4's rates so the simulated vehicles load a ground station as PX4 does
+
+    def highres_imu(self):
+        ax, ay, az = enu_to_ned(self.ap.nav_acceleration)
+        return self.mav.highres_imu_encode(int(self.ap.t * 1e6), ax, ay, az - 9.80665,
+                                           0.0, 0.0, self.ap.yaw_rate, 0.2, 0.0, 0.4,
+                                           1013.0, 0.0, 0.0, 25.0, 0x1FFF)
+
+    def odometry(self):
+        if self.ap.vision_mode and not self.ap.position_ok:
+            return None
+        roll, pitch, yaw, p, q, r = self._attitude()
+        x, y, z = self.ap.nav_local_position
+        vx, vy, vz = enu_to_ned(self.ap.nav_velocity)
+        nan21 = [math.nan] * 21
+        return self.mav.odometry_encode(int(self.ap.t * 1e6), mav.MAV_FRAME_LOCAL_NED,
+                                        mav.MAV_FRAME_BODY_FRD, x, y, z,
+                                        quaternion_from_euler(roll, pitch, yaw),
+                                        vx, vy, vz, p, q, r, nan21, nan21)
+
+    def attitude_target(self):
+        roll, pitch, yaw, *_ = self._attitude()
+        return self.mav.attitude_target_encode(self._ms(), 0,
+                                               quaternion_from_euler(roll, pitch, yaw),
+                                               0.0, 0.0, 0.0, 0.5)
+
+    def position_target_local_ned(self):
+        sp = self.ap.setpoint
+        v = sp.velocity if sp is not None and sp.velocity is not None else (0.0, 0.0, 0.0)
+        return self.mav.position_target_local_ned_encode(
+            self._ms(), mav.MAV_FRAME_LOCAL_NED, 0b0000_1100_0111, 0.0, 0.0, 0.0,
+            float(v[0]), float(v[1]), float(v[2]), 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def vfr_hud(self):
+        v = self.ap.nav_velocity
+        return self.mav.vfr_hud_encode(0.0, math.hypot(v[0], v[1]),
+                                       int(math.degrees(self.ap.yaw)) % 360, 50,
+                                       float(self.ap.nav_position[2]), float(v[2]))
+
+    def filler(self, name: str):
+        """A message of stream `name` with every field zero (its content unread)."""
+        msg = self._fillers.get(name)
+        if msg is None:
+            cls = getattr(mav, f"MAVLink_{name.lower()}_message")
+            length = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+            kinds = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+            args = [(b"" if kinds[f] == "char" else [0] * length[f]) if length[f]
+                    else (b"" if kinds[f] == "char" else 0) for f in cls.fieldnames]
+            msg = self._fillers[name] = cls(*args)
+        return msg
+
+
+# name: (message id, default rate in Hz, Telemetry method, or None for a zeroed
+# filler). Rates as PX4 SIH (main of 2026-03) streams them on the offboard API port in
+# onboard mode, measured: about 400 messages a second before the ground station asks.
+_F = None
+STREAMS: dict[str, tuple[int, float, str | None]] = {
     "HEARTBEAT": (mav.MAVLINK_MSG_ID_HEARTBEAT, 1.0, "heartbeat"),
     "SYS_STATUS": (mav.MAVLINK_MSG_ID_SYS_STATUS, 5.0, "sys_status"),
     "EXTENDED_SYS_STATE": (mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0, "extended_sys_state"),
-    "BATTERY_STATUS": (mav.MAVLINK_MSG_ID_BATTERY_STATUS, 1.0, "battery_status"),
-    "ATTITUDE": (mav.MAVLINK_MSG_ID_ATTITUDE, 50.0, "attitude"),
+    "BATTERY_STATUS": (mav.MAVLINK_MSG_ID_BATTERY_STATUS, 0.5, "battery_status"),
+    "ATTITUDE": (mav.MAVLINK_MSG_ID_ATTITUDE, 100.0, "attitude"),
     "ATTITUDE_QUATERNION": (mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 50.0,
                             "attitude_quaternion"),
-    "LOCAL_POSITION_NED": (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50.0, "local_position_ned"),
+    "LOCAL_POSITION_NED": (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 30.0, "local_position_ned"),
     "GLOBAL_POSITION_INT": (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 50.0,
                             "global_position_int"),
-    "GPS_RAW_INT": (mav.MAVLINK_MSG_ID_GPS_RAW_INT, 5.0, "gps_raw_int"),
+    "GPS_RAW_INT": (mav.MAVLINK_MSG_ID_GPS_RAW_INT, 8.0, "gps_raw_int"),
     "HOME_POSITION": (mav.MAVLINK_MSG_ID_HOME_POSITION, 0.5, "home_position"),
     "SYSTEM_TIME": (mav.MAVLINK_MSG_ID_SYSTEM_TIME, 1.0, "system_time"),
-    "TIMESYNC": (mav.MAVLINK_MSG_ID_TIMESYNC, 1.0, "timesync"),
+    "TIMESYNC": (mav.MAVLINK_MSG_ID_TIMESYNC, 10.0, "timesync"),
+    "HIGHRES_IMU": (mav.MAVLINK_MSG_ID_HIGHRES_IMU, 50.0, "highres_imu"),
+    "ODOMETRY": (mav.MAVLINK_MSG_ID_ODOMETRY, 30.0, "odometry"),
+    "ATTITUDE_TARGET": (mav.MAVLINK_MSG_ID_ATTITUDE_TARGET, 10.0, "attitude_target"),
+    "POSITION_TARGET_LOCAL_NED": (mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 10.0,
+                                  "position_target_local_ned"),
+    "VFR_HUD": (mav.MAVLINK_MSG_ID_VFR_HUD, 10.0, "vfr_hud"),
+    "ALTITUDE": (mav.MAVLINK_MSG_ID_ALTITUDE, 10.0, _F),
+    "DISTANCE_SENSOR": (mav.MAVLINK_MSG_ID_DISTANCE_SENSOR, 10.0, _F),
+    "SERVO_OUTPUT_RAW": (mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 10.0, _F),
+    "ESTIMATOR_STATUS": (mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS, 1.0, _F),
+    "SCALED_PRESSURE": (mav.MAVLINK_MSG_ID_SCALED_PRESSURE, 1.0, _F),
+    "VIBRATION": (mav.MAVLINK_MSG_ID_VIBRATION, 0.5, _F),
+    "PING": (mav.MAVLINK_MSG_ID_PING, 1.0, _F),
+    "MISSION_CURRENT": (mav.MAVLINK_MSG_ID_MISSION_CURRENT, 1.0, _F),
+    "OPEN_DRONE_ID_LOCATION": (mav.MAVLINK_MSG_ID_OPEN_DRONE_ID_LOCATION, 1.0, _F),
+    "OPEN_DRONE_ID_SYSTEM": (mav.MAVLINK_MSG_ID_OPEN_DRONE_ID_SYSTEM, 1.0, _F),
+    "ACTUATOR_OUTPUT_STATUS": (mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, 0.0, _F),
 }
+FIXED = frozenset({"MISSION_CURRENT"})  # PX4 refuses to change its rate (MAV_RESULT_FAILED)

@@ -156,13 +156,14 @@ class Watch:
 
 
 async def airborne(cfg, links=None, log=None, connect_fn=None, preflight_timeout=20.0):
-    """Connect (unless `links` = (instances, links) is given), build a Flight with a Watch,
-    and take it through pre-flight, arming, take-off and offboard: (instances, links,
-    flight, watch), flying."""
+    """Connect (unless `links` = (instances, links) is given; by default on link
+    processes, as `swarmcap fly` does), build a Flight with a Watch, and take it through
+    pre-flight, arming, take-off and offboard: (instances, links, flight, watch), flying."""
+    from gcs.flight.hosted import connect_hosted
     from gcs.flight.lifecycle import Flight
-    from gcs.flight.link import connect
 
-    instances, links = links if links is not None else await (connect_fn or connect)(cfg)
+    instances, links = (links if links is not None
+                        else await (connect_fn or connect_hosted)(cfg))
     flight = Flight(cfg, links, log=log)
     watch = Watch()
     flight.observe(watch)

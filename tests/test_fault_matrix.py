@@ -328,8 +328,9 @@ def test_killing_the_ground_station_leaves_px4s_failsafe_landing_in_the_fence(re
     r = _get(results, "gcs_killed")
     assert r.rc == -signal.SIGKILL and r.summary is None
     _safe_ending(r)
-    rec = read_recording(r.recording)  # truncated, but readable up to about the kill
-    assert rec.truncated and len(rec) > 30
+    # the recorder's process, which the kill does not reach, finished the file
+    rec = read_recording(r.recording)
+    assert not rec.truncated and len(rec) > 30
 
 
 def test_sigterm_lands_a_second_signal_reports_and_a_second_flight_arms(results):

@@ -489,26 +489,21 @@ def test_a_slow_link_is_measured_and_the_mission_predicts_over_it():
     cfg, specs = sim_layout(1, ports=free_udp_ports(2))
 
     async def go(swarm):
+        # an autopilot that does not answer TIMESYNC (the target): the operator is told
+        swarm.vehicle(specs[-1].sysid).answers_timesync = False
         instances, links, flight, watch = await airborne(cfg)
         try:
             await flight.fly(2.5)
-            assert all(v.link_delay < 0.05 for v in links.values()), [
-                v.link_delay for v in links.values()]
+            assert links["c1"].link_delay < 0.05, links["c1"].link_delay
             assert watch.last.telemetry_age < 0.1
             swarm.vehicle(links["c1"].cfg.system_id).set_faults(latency=0.1)
             await flight.fly(6.0)  # PINGS_KEPT round trips, one a second
             assert 0.18 < links["c1"].link_delay < 0.3, links["c1"].link_delay
-            assert links["target"].link_delay < 0.05
             r = watch.last
             c1 = r.vehicles[0]
             assert c1.age < 0.1 < 0.18 < c1.link_delay  # its callbacks look fresh
             assert r.telemetry_age >= c1.age + c1.link_delay - 1e-9
-            assert not any("TIMESYNC" in t for t in watch.texts())
-            # an autopilot that does not answer TIMESYNC: the operator is told, once
-            swarm.vehicle(links["target"].cfg.system_id).answers_timesync = False
-            links["target"]._rtts.clear()  # as if it never had
-            links["target"]._t_first_ping = time.monotonic()
-            await flight.fly(7.0)
+            await flight.fly(1.0)
             said = [t for t in watch.texts() if "TIMESYNC" in t]
             assert said == ["target does not answer TIMESYNC: its link's delay is not "
                             "measured (its telemetry's age counts from arrival only)"], said

@@ -135,8 +135,10 @@ def test_bad_files_give_one_line_errors(tmp_path):
     assert "\n" not in str(e.value)
 
 
-def test_sigkill_leaves_a_readable_file(tmp_path):
-    """A recording `swarmcap sim` killed with SIGKILL mid-flight reads to a recent moment."""
+def test_sigkill_leaves_a_whole_file(tmp_path):
+    """`swarmcap sim` killed with SIGKILL mid-flight: its recorder's process (which the
+    kill does not reach) sees the flight's end of the pipe close and finishes the file:
+    it reads whole, up to the last tick before the kill."""
     path = tmp_path / "killed.mcap"
     log = tmp_path / "sim.log"
     proc = subprocess.Popen(
@@ -164,20 +166,22 @@ def test_sigkill_leaves_a_readable_file(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    rec = read_recording(path)
-    assert rec.truncated
-    # It reads up to a recent moment: the last tick within ~1 s (the flush period) of
-    # the kill, measured on the wall clock of the ticks' log times.
+    deadline = time.monotonic() + 60
+    while (rec := read_recording(path)).truncated and time.monotonic() < deadline:
+        time.sleep(0.5)  # the recorder writes what it was handed, then the summary
+    assert not rec.truncated, rec.problem
+    # The last tick is the flight's last before the kill (measured on the wall clock of
+    # the ticks' log times): the ticks in the pipe were written, not lost.
     lag = time.time() - (time.monotonic() - t_kill_mono) - rec.wall[-1] / 1e9
-    assert 0 <= lag < 2.5, lag  # 1 s flush period, and slack for a loaded machine
-    assert rec.t[-1] > 4.0
+    assert 0 <= lag < 1.0, lag
+    assert rec.t[-1] > 6.0
     assert np.isfinite(rec.position[-1]).all()
 
 
 def test_mocap_frames_are_recorded_raw_and_converted(tmp_path):
     from gcs.cli.run import sim_layout
     from gcs.log.topics import MOCAP
-    from gcs.log.writer import Recorder
+    from gcs.log.recorder import Recorder
 
     cfg, _ = sim_layout(1, ports=[1, 2])
     rec = Recorder(tmp_path / "m.mcap", cfg, log=None)
@@ -204,7 +208,7 @@ def test_two_control_runs_in_one_file_keep_every_tick(recorded_flight, tmp_path)
     from gcs.cli.run import sim_layout
     from gcs.log.metrics import timeline
     from gcs.log.replay import Replay
-    from gcs.log.writer import Recorder
+    from gcs.log.recorder import Recorder
 
     full = read_recording(recorded_flight[0])
     replay = Replay(full)

@@ -350,7 +350,7 @@ def test_a_flight_that_ended_before_the_mission_reads_and_reports_its_events(tmp
     events but no ticks; it still reads, and the report lists what happened."""
     from gcs.cli.run import sim_layout
     from gcs.flight.tick import Event
-    from gcs.log.writer import Recorder
+    from gcs.log.recorder import Recorder
 
     cfg, _ = sim_layout(2, ports=[1, 2, 3])
     path = tmp_path / "refused.mcap"

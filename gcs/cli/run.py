@@ -19,8 +19,8 @@ from pathlib import Path
 
 from gcs.config import GcsConfig, MocapConfig, VehicleConfig, arena_for
 from gcs.flight.ekf import mocap_rules
+from gcs.flight.hosted import close_hosted, connect_hosted
 from gcs.flight.lifecycle import Flight
-from gcs.flight.link import close_all, connect, connect_isolated
 from gcs.flight.px4params import failsafe_rules
 from mission.params import from_dict as mission_from_dict
 from sitl.ports import PX4_BASE_PORT
@@ -74,11 +74,12 @@ async def fly(cfg: GcsConfig, opts: FlyOptions = FlyOptions(), log=print) -> dic
 
     sys.setswitchinterval(SWITCH_INTERVAL)
 
-    # one MAVSDK per link with mocap, so each vision pose reaches its own vehicle only
-    instances, links = await (connect_isolated if cfg.mocap else connect)(cfg)
+    # MAVSDK in link processes (its callbacks off this interpreter's GIL); one MAVSDK
+    # instance per link with mocap, so each vision pose reaches its own vehicle only
+    hosts, links = await connect_hosted(cfg, isolated=cfg.mocap is not None)
     rec = None
     async with contextlib.AsyncExitStack() as stack:
-        stack.push_async_callback(close_all, instances, links)
+        stack.push_async_callback(close_hosted, hosts)
         fusion = _mocap(cfg, opts, links, stack)
         target = None
         if fusion is not None and cfg.target.name not in links:
@@ -93,7 +94,7 @@ async def fly(cfg: GcsConfig, opts: FlyOptions = FlyOptions(), log=print) -> dic
 
             stack.callback(watch(flight, fusion, opts.set_params).stop)
         if opts.record is not None:
-            from gcs.log.writer import Recorder
+            from gcs.log.recorder import Recorder
 
             try:
                 recorder = Recorder(opts.record, cfg, config_text=opts.config_text,

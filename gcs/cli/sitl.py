@@ -25,7 +25,7 @@ from pathlib import Path
 
 from mission.frames import GeoRef
 from sitl.ports import PX4_BASE_PORT, offboard_port
-from sitl.px4 import Px4NotFound, px4_build, start_instances, stop_instances
+from sitl.px4 import Px4NotFound, px4_build, quiet_links, start_instances, stop_instances
 
 # The vehicles' modules (numba's kernels) are imported when a command runs, not when the
 # command line is parsed.
@@ -240,12 +240,16 @@ def main(args: argparse.Namespace) -> int:
 # -- swarmcap px4 ------------------------------------------------------------------------
 
 
-def write_config(path: Path, n: int, spacing: float, host: str = "127.0.0.1") -> None:
-    """The ground station's configuration: instance i offset i * spacing m east."""
+def write_config(path: Path, n: int, spacing: float, host: str = "127.0.0.1",
+                 relayed: bool = False) -> None:
+    """The ground station's configuration: instance i offset i * spacing m east; through
+    the relay, each vehicle on its own port (sitl.relay)."""
     from gcs.config import arena_for, swarm_config_text, swarm_vehicles
+    from sitl.relay import relay_port
 
     spawns = [(i * spacing, 0.0, 0.0) for i in range(n)]
-    urls = [f"udpin://{host}:{offboard_port(i)}" for i in range(n)]
+    urls = [f"udpin://{host}:{relay_port(i) if relayed else offboard_port(i)}"
+            for i in range(n)]
     path.write_text(swarm_config_text(swarm_vehicles(spawns, [i + 1 for i in range(n)], urls),
                                       arena_for(n - 1, spawns)))
 
@@ -260,27 +264,76 @@ def add_px4_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed-factor", type=float, default=None, help="PX4_SIM_SPEED_FACTOR")
     p.add_argument("--config-out", default="swarm.toml", help="configuration to write")
     p.add_argument("--duration", type=float, default=None, help="stop after this many s")
+    p.add_argument("--fault", action="append", default=[], metavar="SYSID:KIND[=V]@T[-T2]",
+                   help="break one vehicle's link from T s after start (until T2): cut (both "
+                        "ways), mute (nothing from it), deaf (nothing to it), loss=P, "
+                        "latency=S; through a relay between the ground station and PX4 "
+                        "(each vehicle on its own port, RELAY_BASE_PORT + i); repeatable")
+    p.add_argument("--relay", action="store_true",
+                   help="run the relay without faults (for --faults-from-stdin)")
+    p.add_argument("--faults-from-stdin", action="store_true",
+                   help="also take faults from standard input, one SYSID:KIND[=V][@T-T2] a "
+                        "line, applied from now (times relative to now)")
+    p.add_argument("--states", metavar="FILE", default=None,
+                   help="write the vehicles' true state (SIH's, from its display link) twice "
+                        "a second, the JSON lines of `swarmcap sitl --states`")
+    p.add_argument("--qgc", action="store_true",
+                   help="keep each instance's QGroundControl link (18570 + i -> 14550) "
+                        "streaming; by default it is stopped, with the camera and gimbal "
+                        "links, as nobody here listens to them")
 
 
 def main_px4(args: argparse.Namespace) -> int:
+    """PX4 SITL instances until Ctrl-C / SIGTERM (or --duration); 0 on a clean stop, 2 on
+    bad input, 1 when the ports cannot be opened."""
+    from sitl.px4 import Truth, ulogs
+    from sitl.relay import Relay, parse_link_fault
+
     if not 2 <= args.vehicles <= 254:
         print(f"swarmcap px4: --vehicles {args.vehicles}: must be in 2..254", file=sys.stderr)
         return 2
     try:
         build = px4_build(args.px4_dir)
-    except Px4NotFound as e:
+        faults = [parse_link_fault(f) for f in args.fault]
+        for f in faults:
+            if f.sysid > args.vehicles:
+                raise ValueError(f"--fault: no vehicle with system id {f.sysid} (have "
+                                 f"1..{args.vehicles})")
+    except (Px4NotFound, ValueError) as e:
         print(f"swarmcap px4: {e}", file=sys.stderr)
         return 2
-    work = Path(args.work)
-    procs = start_instances(build, args.vehicles, work, args.fresh, args.speed_factor)
-    write_config(Path(args.config_out), args.vehicles, args.spacing)
-    print(f"{args.vehicles} PX4 SITL instances in {work}/instance_*; configuration: "
-          f"{args.config_out}; Ctrl-C stops them", flush=True)
-    stop = threading.Event()
-    previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    relayed = bool(faults or args.relay or args.faults_from_stdin)
+    spawns = [(i * args.spacing, 0.0, 0.0) for i in range(args.vehicles)]
     try:
+        relay = Relay(args.vehicles, faults).start() if relayed else None
+        truth = Truth(args.vehicles, spawns) if args.states else None
+        states = open(args.states, "w") if args.states else None  # noqa: SIM115
+    except OSError as e:
+        print(f"swarmcap px4: cannot open the relay's or the display links' ports, or "
+              f"--states: {e}", file=sys.stderr)
+        return 1
+    work = Path(args.work)
+    started = time.time()
+    procs = start_instances(build, args.vehicles, work, args.fresh, args.speed_factor)
+    write_config(Path(args.config_out), args.vehicles, args.spacing, relayed=relayed)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        missed = quiet_links(build, work, args.vehicles, keep_qgc=args.qgc)
+        if missed:
+            print(f"swarmcap px4: not started within 30 s: {', '.join(missed)} (see "
+                  f"{work}/instance_*/px4.log)", file=sys.stderr)
+        print(f"{args.vehicles} PX4 SITL instances in {work}/instance_*; configuration: "
+              f"{args.config_out}" + (" (through the fault relay)" if relayed else "")
+              + "; Ctrl-C stops them", flush=True)
+        if args.faults_from_stdin and relay is not None:
+            threading.Thread(target=_relay_faults, args=(relay, sys.stdin), daemon=True,
+                             name="px4-faults").start()
         deadline = None if args.duration is None else time.monotonic() + args.duration
         while not stop.wait(0.5):
+            if states is not None:
+                _write_truth(truth, relay, started, states)
             if deadline is not None and time.monotonic() >= deadline:
                 break
             dead = [i for i, p in enumerate(procs) if p.poll() is not None]
@@ -289,7 +342,42 @@ def main_px4(args: argparse.Namespace) -> int:
                       f"{work}/instance_{dead[0]}/px4.log)", file=sys.stderr)
                 break
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig, h in previous.items():
+            signal.signal(sig, h)
         stop_instances(procs)
+        if states is not None:
+            _write_truth(truth, relay, started, states)
+            states.close()
+            truth.close()
+        if relay is not None:
+            relay.stop()
     print("all instances stopped")
+    print("ULogs: " + json.dumps({str(k): v for k, v in
+                                  ulogs(work, args.vehicles, started - 1.0).items()}))
     return 0
+
+
+def _write_truth(truth, relay, started: float, f) -> None:
+    line = {"t": round(time.time() - started, 3), "vehicles": truth.read()}
+    f.write(json.dumps(line) + "\n")
+    f.flush()
+
+
+def _relay_faults(relay, lines, log=print) -> None:
+    """Faults `SYSID:KIND[=V][@T1-T2]` from `lines`, their times from now."""
+    import dataclasses
+
+    from sitl.relay import parse_link_fault
+
+    for line in lines:
+        text = line.strip()
+        if not text:
+            continue
+        try:
+            f = parse_link_fault(text)
+        except ValueError as e:
+            log(f"fault refused: {e}", flush=True)
+            continue
+        now = relay.elapsed()
+        relay.add(dataclasses.replace(f, start=now + f.start, end=now + f.end))
+        log(f"fault: vehicle {f.sysid} {f.kind} from {now + f.start:.2f} s", flush=True)

@@ -15,6 +15,7 @@ geofence, the separation filter, capture) as events of its record.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -24,6 +25,7 @@ import numpy as np
 from gcs.config import GcsConfig
 from gcs.flight.tick import Event, TickRecord, frozen
 from mission.capture import PHASE_NAMES
+from mission.direct import Direct
 from mission.evader import (
     evader_command,
     initial_state,
@@ -82,6 +84,7 @@ class Control:
         self._tk = target_kernel(cfg.mission.target)
         self._wp = waypoint_array(cfg.mission.target)
         self._tstate = initial_state(self._tk)
+        self._evade = Direct(evader_command)  # its arrays: the tick's, of fixed kinds
         self._tcmd: np.ndarray | None = None  # the target's last command (None: not flown)
         self._prev: TickRecord | None = None
         self._target_known: bool | None = None
@@ -89,6 +92,10 @@ class Control:
         self._silent: set[str] = set()  # left the mission silent, not heard since
         self._filter_window, self._filter_since = 0, 0.0
         self._captured = False
+        self._prev_in = np.zeros(len(captures), bool)  # in the mission last tick (or held)
+        self.blind: set[str] = set()  # held now for a state older than the mission's bound
+        self.blind_holds = 0  # how often a vehicle (or the target) was held so
+        self.blind_ticks = 0  # vehicle-ticks held so
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -132,6 +139,11 @@ class Control:
         # round trip (the sample's way here, the command's way there).
         ages = np.array([s.age + s.link_delay for s in samples]
                         + [self.target_source.age(now)])
+        # Never fly blind: a vehicle whose state is older than the mission can act on
+        # safely is held at zero velocity, out of the ring (an obstacle at its velocity),
+        # until its state is fresh again (half the bound: no flicker at the edge).
+        blind = self._blinded(samples, ages[:n], active, emit)
+        active &= ~blind
         oldest = max((x for x, a in zip(ages[:n], active, strict=True) if a), default=0.0)
         # Out of the mission but heard (landing after a fault, back after a silence): an
         # obstacle flying on at its velocity. Silent: where it was last heard, still.
@@ -144,11 +156,16 @@ class Control:
             tpos, tvel, known = np.array(prev), np.zeros(3), False
         tsample = self.target_link.sample(now)
         oldest = max(oldest, max(ages[n], tsample.age) if known else 0.0)
-        self._note_links(samples, active, known, tsample, now, emit)
+        self._note_links(samples, active | blind, known, tsample, now, emit)
+        self._prev_in = active | blind
+        # A target seen too late: the capture UAVs hover (search) as for a lost one, but
+        # it is not lost (a target we fly is held, not landed).
+        target_blind = self._target_blinded(known, ages[n], emit)
+        seen = known and not target_blind
 
-        if not known:
+        if not seen:
             ages[n] = 0.0
-        out = self.mission.step(t, pos, vel, tpos, tvel, active=active, target_known=known,
+        out = self.mission.step(t, pos, vel, tpos, tvel, active=active, target_known=seen,
                                 ages=ages)
         commands = np.full((n, 3), np.nan)
         tcmd = np.full(3, np.nan)
@@ -157,10 +174,17 @@ class Control:
                 if active[i]:
                     c.send_velocity(out.commands[i])
                     commands[i] = out.commands[i]
-            if self.fly_target and known and self.in_mission(self.target_link.name):
+                elif blind[i]:
+                    c.send_velocity(_ZERO)
+                    commands[i] = _ZERO
+            if self.fly_target and target_blind and self.in_mission(self.target_link.name):
+                self.target_link.send_velocity(_ZERO)
+                tcmd, self._tcmd = _ZERO, None
+            elif self.fly_target and known and self.in_mission(self.target_link.name):
                 cmd = np.zeros(3)
-                evader_command(self._kp, self._tk, tpos, tvel, pos, vel, active, self._wp,
-                               self._tstate, cmd)
+                self._evade(self._kp, self._tk, np.ascontiguousarray(tpos, float),
+                            np.ascontiguousarray(tvel, float), pos, vel, active, self._wp,
+                            self._tstate, cmd)
                 # Within the target's own acceleration limit, whatever vehicle flies it.
                 cmd = slew_limited(self._tcmd if self._tcmd is not None else tvel, cmd,
                                    self._tk.a_max * self._kp.dt)
@@ -177,7 +201,7 @@ class Control:
         min_sep = math.inf
         if len(allp) > 1:
             d = np.linalg.norm(allp[:, None] - allp[None], axis=2)
-            min_sep = float(d[np.triu_indices(len(allp), 1)].min())
+            min_sep = float(d[_pairs(len(allp))].min())
         self._note_mission(t, out, emit)
         p = self.mission.params.pipeline
         lateness, overruns = timing
@@ -187,19 +211,65 @@ class Control:
             vehicles=tuple(samples) + (tsample,), positions=frozen(pos),
             velocities=frozen(vel), active=_frozen_bool(active),
             target_position=frozen(tpos), target_velocity=frozen(tvel),
-            target_known=bool(known), out=out, commands=frozen(commands),
+            target_known=bool(seen), out=out, commands=frozen(commands),
             target_command=frozen(tcmd), r_l=float(p.r_l), r_x=float(p.r_x),
             min_separation=min_sep, lateness=float(lateness), compute=compute,
             telemetry_age=float(oldest), overruns=int(overruns), events=tuple(events))
         self._prev = rec
         return rec
 
+    # -- never fly blind ---------------------------------------------------------------------
+
+    def _blinded(self, samples, ages, active, emit) -> np.ndarray:
+        """The capture vehicles held this tick for a state older than the mission's
+        bound (mission.step.blind_age); tells when one is held and when it is back."""
+        bound = self.mission.blind_age
+        blind = np.zeros(len(samples), bool)
+        for i, (s, age) in enumerate(zip(samples, ages, strict=True)):
+            was = s.name in self.blind
+            if active[i] and (age > bound or (was and age > bound / 2)):
+                blind[i] = True
+                if not was:
+                    self.blind.add(s.name)
+                    self.blind_holds += 1
+                    emit("safety", f"{s.name}: telemetry {age * 1e3:.0f} ms old (the mission "
+                         f"flies on {bound * 1e3:.0f} ms at most): held at zero velocity, out "
+                         "of the ring until it is fresh")
+            elif was:
+                self.blind.discard(s.name)
+                if active[i]:
+                    emit("safety", f"{s.name}: telemetry fresh again ({age * 1e3:.0f} ms): "
+                         "back in the mission")
+        self.blind_ticks += int(blind.sum())
+        return blind
+
+    def _target_blinded(self, known: bool, age: float, emit) -> bool:
+        bound = self.mission.blind_age
+        name = self.target_link.name
+        was = name in self.blind
+        if known and (age > bound or (was and age > bound / 2)):
+            if not was:
+                self.blind.add(name)
+                self.blind_holds += 1
+                emit("safety", f"target {name}: its state is {age * 1e3:.0f} ms old (the "
+                     f"mission flies on {bound * 1e3:.0f} ms at most): the capture UAVs "
+                     "hover until it is fresh" + (", the target is held" if self.fly_target
+                                                  else ""))
+            self.blind_ticks += 1
+            return True
+        if was:
+            self.blind.discard(name)
+            if known:
+                emit("safety", f"target {name}: its state is fresh again: pursuit resumes")
+        return False
+
     # -- what changed ------------------------------------------------------------------------
 
     def _note_links(self, samples, active, known, tsample, now, emit) -> None:
+        """`active`: the vehicles in the mission this tick, held ones (blind) included."""
         prev = self._prev
         if prev is not None:
-            for i in np.flatnonzero(prev.active & ~active):
+            for i in np.flatnonzero(self._prev_in & ~active):
                 c, s = self.captures[i], samples[i]
                 fresh = s.name not in self.faulted and s.name not in self.excluded
                 why = (self.faulted[s.name] if s.name in self.faulted else "left out"
@@ -259,6 +329,15 @@ class Control:
         if out.captured and not self._captured:
             self._captured = True
             emit("phase", f"target captured at {out.capture_time:.2f} s")
+
+
+_ZERO = np.zeros(3)
+_ZERO.flags.writeable = False
+
+
+@functools.cache
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.triu_indices(n, 1)
 
 
 def _frozen_bool(a) -> np.ndarray:

@@ -35,6 +35,7 @@ from gcs.flight.metrics import FlightMetrics
 from gcs.flight.modes import AIRBORNE, Mode, ModeMachine
 from gcs.flight.outcome import VehicleOutcome, classify
 from gcs.flight.px4params import check_vehicles, failsafe_rules
+from gcs.flight.streams import stream_rates
 from gcs.flight.tick import Event, Observer
 from gcs.flight.timing import LoopStats, Schedule
 from gcs.flight.watchdog import Watchdog
@@ -48,6 +49,7 @@ MODE_SEEN = 3.0  # s for a commanded mode to show in the heartbeat (PX4: 1 Hz)
 HEARTBEAT = 0.05  # s: the watchdog's beat outside the control loop
 PRIME = 0.5  # s of zero setpoints before offboard (PX4 wants a recent one)
 STATUS_EVERY = 0.1  # s between status publications outside the control loop
+STARVED_WINDOW = 2.0  # s: flight.starved_overruns ticks missed within it: hold all
 
 
 class FlightError(RuntimeError):
@@ -80,12 +82,16 @@ class Flight:
                                self.fly_target, self.event, self._lost)
         self.watchdog = Watchdog(cfg.flight.watchdog_timeout, self._offboard_vehicles,
                                  self._on_stall, self._on_watchdog_error)
+        # link processes guard their vehicles on the flight's beats (gcs.flight.hosted)
+        hosts = {id(v.host): v.host for v in links.values() if hasattr(v, "host")}
+        self.watchdog.relays.extend(h.beat for h in hosts.values())
         self.preflight_checks: list[Callable[[], Awaitable[list[tuple[str, str]]]]] = []
         self.set_params = False  # write PX4's failsafe parameters where they are unsafe
         self.started = False  # the mission ran
         self.failure: str | None = None
         self.outcomes: list[VehicleOutcome] = []
         self.watchdog_hold: float | None = None  # t of a watchdog hold not resumed
+        self.starved_holds = 0  # holds for a starved control loop
         self._t0 = time.monotonic()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._go = asyncio.Event()
@@ -420,6 +426,7 @@ class Flight:
         """Wait (up to `timeout`) for every check to pass; [] when all may fly."""
         self._running()
         deadline = time.monotonic() + timeout
+        await self._streams()
         while time.monotonic() < deadline:
             if not [p for p in self.problems() if "armable" not in p[1]]:
                 break
@@ -434,6 +441,19 @@ class Flight:
         while (problems := self.problems()) and time.monotonic() < deadline:
             await asyncio.sleep(0.2)
         return problems + found
+
+    async def _streams(self) -> None:
+        """Ask every linked vehicle for the streams the ground station reads, at their
+        rates, and to stop the others (gcs.flight.streams); a refusal is told, not fatal:
+        that vehicle streams as it did."""
+        f = self.cfg.flight
+        rates = stream_rates(f.state_rate, f.attitude_rate, f.quiet_streams)
+        links = [v for v in self.links.values() if hasattr(v, "request_streams")]
+        refused = await asyncio.gather(*(v.request_streams(rates) for v in links))
+        for v, names in zip(links, refused, strict=True):
+            if names:
+                self.event("link", f"{v.name}: stream rates refused or unanswered for "
+                           f"{', '.join(names)} (streamed as before)")
 
     async def _armable_mode(self) -> None:
         """After a flight PX4 returns to the mode it was last put in that allows arming,
@@ -566,10 +586,15 @@ class Flight:
         schedule = Schedule(period, self.stats)
         t_start = time.monotonic()
         self._in_control = True
+        missed: list[float] = []  # when the loop missed ticks, the last STARVED_WINDOW s
+        seen = self.stats.overruns
         try:
             async for k in schedule:
                 now = time.monotonic()
                 self.watchdog.beat()
+                if self.stats.overruns != seen:
+                    seen = self.stats.overruns
+                    self._starving(missed, now)
                 self._check_batteries()
                 rec = self.control.tick(
                     k, k * period, now, self.mode, self.mode == Mode.FLYING,
@@ -586,6 +611,25 @@ class Flight:
                     break
         finally:
             self._in_control = False
+
+    def _starving(self, missed: list[float], now: float) -> None:
+        """The loop missed ticks: `starved_overruns` such within STARVED_WINDOW s and it is
+        starved (a busy machine): the mission's prediction and the separation filter's
+        hold budget no longer hold, so every vehicle is held (PX4's Hold), as the watchdog
+        holds a stalled loop. An isolated overrun the filter plans for (mission.step's
+        filter_hold)."""
+        limit = self.cfg.flight.starved_overruns
+        missed.append(now)
+        while missed and missed[0] < now - STARVED_WINDOW:
+            missed.pop(0)
+        if (limit and len(missed) >= limit and self.mode == Mode.FLYING
+                and self.machine.to(Mode.HOLDING)):
+            self.starved_holds += 1
+            missed.clear()
+            self.event("safety", f"control loop starved: {limit} ticks missed within "
+                       f"{STARVED_WINDOW:g} s: holding every vehicle")
+            self.watchdog_hold = time.monotonic() - self._t0
+            self._spawn(self._command_all("hold", "hold all (control loop starved)"))
 
     def _check_batteries(self) -> None:
         limit = self.cfg.flight.battery_land
@@ -631,6 +675,10 @@ class Flight:
         self.event("operator", text)
         if mode in (Mode.LANDING, Mode.RETURNING, Mode.KILLED):
             self.abort(text)
+        await self._command_all(command, text)
+
+    async def _command_all(self, command: str, text: str) -> None:
+        """Zero velocity to every vehicle we fly, then `command` to each, retried."""
         flown = self._flown(faulted=command in ("land", "kill"))
         self._stop_all(flown)  # the tick sends nothing from here on
         if command == "kill":
@@ -825,6 +873,9 @@ class Flight:
         s["failure"] = self.failure
         s["outcomes"] = [o.as_dict() for o in self.outcomes]
         s["watchdog_holds"] = self.watchdog.stalls
+        s["starved_holds"] = self.starved_holds
+        s["blind_holds"] = self.control.blind_holds
+        s["blind_vehicle_ticks"] = self.control.blind_ticks
         s["watchdog_hold_unresolved"] = (None if self.watchdog_hold is None else
                                          f"held at {self.watchdog_hold:.2f} s, never resumed")
         if self.control.faulted:

@@ -47,22 +47,29 @@ import numpy as np
 from mavsdk.asyncio import System as AsyncSystem
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.plugins.action import Action, ActionResult
-from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkDirectError, MavlinkMessage
+from mavsdk.plugins.mavlink_direct import (
+    MavlinkDirect,
+    MavlinkDirectError,
+    MavlinkDirectResult,
+    MavlinkMessage,
+)
 from mavsdk.plugins.offboard import Offboard, OffboardResult, VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode, LandedState, StatusTextType, Telemetry
 
 from gcs.config import GcsConfig, VehicleConfig
+from gcs.flight.streams import message_id
 from gcs.flight.tick import VehicleSample
 from mission.frames import GeoRef, enu_to_ned, ned_to_enu
 
-__all__ = ["CommandError", "LinkError", "VehicleLink", "close_all", "connect",
-           "connect_isolated"]
+__all__ = ["CommandError", "LinkError", "LinkReadout", "VehicleLink", "close_all", "connect",
+           "connect_isolated", "instance_groups"]
 
 STATUS_KEPT = 8  # status texts kept per vehicle
 PING_EVERY = 1.0  # s between TIMESYNC round trips
 PINGS_KEPT = 5  # the link delay is the median of the last round trips
 PING_FORGET = 5.0  # s after which an unanswered request is dropped
 _OK = (ActionResult.SUCCESS, OffboardResult.SUCCESS)
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
 
 
 class LinkError(RuntimeError):
@@ -78,7 +85,64 @@ class CommandError(RuntimeError):
                          + (f" ({reason})" if reason else ""))
 
 
-class VehicleLink:
+class LinkReadout:
+    """What a link knows of its vehicle, read in the world frame: the same whether the
+    link's MAVSDK runs in this process (VehicleLink) or in a link process
+    (gcs.flight.hosted.HostedLink). Needs pos_ned, vel_ned, t_pv, origin, ground_d,
+    attitude, armed, flight_mode, battery, local_ok, landed_state, status, origin_home,
+    connected(), link_delay and ping(now)."""
+
+    # -- state in the world frame ---------------------------------------------------------
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.origin + ned_to_enu(self.pos_ned - (0.0, 0.0, self.ground_d))
+
+    def zero_altitude(self) -> bool:
+        """On the ground before a flight: take the local height it reports there as the
+        ground's (its origin's height), as PX4 takes home. PX4's local origin sits up to
+        about a metre off the ground (the barometer drifts between boot and arming); this
+        keeps the world's z the height above the floor. Not for origin "home"."""
+        if (self.origin_home or self.armed or self.in_air
+                or not np.isfinite(self.pos_ned[2])):
+            return False
+        self.ground_d = float(self.pos_ned[2])
+        return True
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return ned_to_enu(self.vel_ned)
+
+    @property
+    def in_air(self) -> bool:
+        return self.landed_state in (LandedState.IN_AIR, LandedState.TAKING_OFF,
+                                     LandedState.LANDING)
+
+    def flight_mode_name(self) -> str:
+        return self.flight_mode.name
+
+    def age(self, now: float | None = None) -> float:
+        """Seconds since the last position-velocity message."""
+        return (time.monotonic() if now is None else now) - self.t_pv
+
+    def sample(self, now: float) -> VehicleSample:
+        """The latest telemetry as one tick reads it (and a round trip sent when due)."""
+        self.ping(now)
+        return VehicleSample(
+            name=self.name, position=self.position, velocity=self.velocity,
+            attitude=self.attitude, position_ned=self.pos_ned, velocity_ned=self.vel_ned,
+            origin=self.origin, armed=self.armed, mode=self.flight_mode.name,
+            battery=self.battery, connected=self.connected(), age=self.age(now),
+            local_ok=self.local_ok, in_air=self.in_air, link_delay=self.link_delay)
+
+    def reasons(self, since: float = -math.inf, least: str = "WARNING") -> list[str]:
+        """PX4's status texts since `since` (monotonic) of severity `least` or worse."""
+        order = [t.name for t in StatusTextType]
+        return [text for t, sev, text in self.status
+                if t >= since and order.index(sev) >= order.index(least)]
+
+
+class VehicleLink(LinkReadout):
     """One vehicle: the latest telemetry in the world frame, and its commands."""
 
     def __init__(self, cfg: VehicleConfig, system, world=None, timeout: float = 5.0) -> None:
@@ -88,6 +152,7 @@ class VehicleLink:
         self.timeout = timeout
         # origin "home": the home position, placed in the world by the geodetic reference.
         self._georef = GeoRef(*world) if cfg.origin == "home" and world else None
+        self.origin_home = self._georef is not None
         self.origin = np.full(3, np.nan) if self._georef else np.array(cfg.origin, float)
         self.pos_ned = np.full(3, np.nan)
         self.vel_ned = np.zeros(3)
@@ -123,9 +188,8 @@ class VehicleLink:
 
         def pv(d, _):
             p, v = d.position, d.velocity
-            self.pos_ned = np.array([p.north_m, p.east_m, p.down_m])
-            self.vel_ned = np.array([v.north_m_s, v.east_m_s, v.down_m_s])
-            self.t_pv = time.monotonic()
+            self._set_pv(np.array([p.north_m, p.east_m, p.down_m, v.north_m_s, v.east_m_s,
+                                   v.down_m_s]), time.monotonic())
 
         def armed(a, _):
             self.armed = bool(a)
@@ -173,39 +237,6 @@ class VehicleLink:
         if self._georef is not None:
             t.subscribe_home(home)
 
-    # -- state in the world frame ---------------------------------------------------------
-
-    @property
-    def position(self) -> np.ndarray:
-        return self.origin + ned_to_enu(self.pos_ned - (0.0, 0.0, self.ground_d))
-
-    def zero_altitude(self) -> bool:
-        """On the ground before a flight: take the local height it reports there as the
-        ground's (its origin's height), as PX4 takes home. PX4's local origin sits up to
-        about a metre off the ground (the barometer drifts between boot and arming); this
-        keeps the world's z the height above the floor. Not for origin "home"."""
-        if (self._georef is not None or self.armed or self.in_air
-                or not np.isfinite(self.pos_ned[2])):
-            return False
-        self.ground_d = float(self.pos_ned[2])
-        return True
-
-    @property
-    def velocity(self) -> np.ndarray:
-        return ned_to_enu(self.vel_ned)
-
-    @property
-    def in_air(self) -> bool:
-        return self.landed_state in (LandedState.IN_AIR, LandedState.TAKING_OFF,
-                                     LandedState.LANDING)
-
-    def flight_mode_name(self) -> str:
-        return self.flight_mode.name
-
-    def age(self, now: float | None = None) -> float:
-        """Seconds since the last position-velocity message."""
-        return (time.monotonic() if now is None else now) - self.t_pv
-
     def connected(self) -> bool:
         return bool(self.system.is_connected())
 
@@ -240,29 +271,20 @@ class VehicleLink:
             with self._ping_lock:
                 self._pings.pop(ts1, None)
 
-    def sample(self, now: float) -> VehicleSample:
-        """The latest telemetry as one tick reads it (and a round trip sent when due)."""
-        self.ping(now)
-        return VehicleSample(
-            name=self.name, position=self.position, velocity=self.velocity,
-            attitude=self.attitude, position_ned=self.pos_ned, velocity_ned=self.vel_ned,
-            origin=self.origin, armed=self.armed, mode=self.flight_mode.name,
-            battery=self.battery, connected=self.connected(), age=self.age(now),
-            local_ok=self.local_ok, in_air=self.in_air, link_delay=self.link_delay)
-
-    def reasons(self, since: float = -math.inf, least: str = "WARNING") -> list[str]:
-        """PX4's status texts since `since` (monotonic) of severity `least` or worse."""
-        order = [t.name for t in StatusTextType]
-        return [text for t, sev, text in self.status
-                if t >= since and order.index(sev) >= order.index(least)]
+    def _set_pv(self, pv: np.ndarray, t: float) -> None:
+        """A position-velocity sample (NED, m and m/s) that arrived at `t`."""
+        self.pos_ned, self.vel_ned, self.t_pv = pv[:3], pv[3:], t
 
     # -- setpoints (any thread, non-blocking) ---------------------------------------------------
 
     def send_velocity(self, v_world: np.ndarray, yaw_deg: float = 0.0) -> None:
         """Velocity setpoint (world ENU, m/s)."""
-        n = enu_to_ned(v_world)
+        self.send_velocity_ned(enu_to_ned(v_world), yaw_deg)
+
+    def send_velocity_ned(self, n: np.ndarray, yaw_deg: float = 0.0) -> None:
+        """Velocity setpoint (local NED, m/s)."""
         self._offboard.set_velocity_ned(VelocityNedYaw(float(n[0]), float(n[1]),
-                                                       float(n[2]), yaw_deg))
+                                                       float(n[2]), float(yaw_deg)))
 
     def hold_now(self) -> None:
         """From any thread (the watchdog): stop streaming setpoints and ask for Hold; does
@@ -323,6 +345,41 @@ class VehicleLink:
         """Stop the setpoint stream (MAVSDK stops re-sending at once) and ask for Hold."""
         await self._run("offboard stop", self._offboard.stop_async)
 
+    async def set_message_rate(self, name: str, hz: float) -> None:
+        """Ask the vehicle to stream message `name` at `hz` on this link (0: not at all);
+        CommandError when it refuses or does not answer."""
+        fields = {"target_system": self._sid, "target_component": 1,
+                  "command": MAV_CMD_SET_MESSAGE_INTERVAL, "confirmation": 0,
+                  "param1": message_id(name), "param2": 1e6 / hz if hz > 0 else -1.0,
+                  "param3": 0, "param4": 0, "param5": 0, "param6": 0, "param7": 0}
+        msg = MavlinkMessage("COMMAND_LONG", 0, 0, self._sid, 1, json.dumps(fields))
+        loop = asyncio.get_running_loop()
+        fut = loop.create_future()
+
+        def done(result, ack, *_):
+            loop.call_soon_threadsafe(lambda: fut.done() or fut.set_result((result, ack)))
+
+        self._direct.send_command_async(msg, done)
+        try:
+            result, ack = await asyncio.wait_for(asyncio.shield(fut), self.timeout)
+        except TimeoutError:
+            raise CommandError(self.name, f"stream {name}", "TIMEOUT") from None
+        code = json.loads(ack.fields_json or "{}").get("result") if ack else None
+        if result != MavlinkDirectResult.SUCCESS or code != 0:
+            raise CommandError(self.name, f"stream {name}", result.name if code is None
+                               else f"MAV_RESULT {code}")
+
+    async def request_streams(self, rates: dict[str, float]) -> list[str]:
+        """Each stream of `rates` (gcs.flight.streams) asked for in turn; the names of
+        those the vehicle refused or did not answer (it streams them as before)."""
+        refused = []
+        for name, hz in rates.items():
+            try:
+                await self.set_message_rate(name, hz)
+            except CommandError:
+                refused.append(name)
+        return refused
+
     # -- parameters ---------------------------------------------------------------------------
 
     async def get_param(self, name: str, kind: str) -> float:
@@ -358,6 +415,12 @@ class VehicleLink:
         """Wait for parameter calls still in flight (MAVSDK ends each within 3 s)."""
         if self._pending:
             await asyncio.wait(set(self._pending), timeout=timeout)
+
+    def mocap_sink(self, mocap_cfg):
+        """This vehicle's motion-capture feed (gcs.flight.mocap_io.MavsdkSink)."""
+        from gcs.flight.mocap_io import MavsdkSink
+
+        return MavsdkSink(self.system, mocap_cfg)
 
     def close(self) -> None:
         for p in (self._tel, self._offboard, self._action, self._direct):
@@ -448,7 +511,7 @@ async def connect_isolated(cfg: GcsConfig, timeout: float = 15.0):
     return await _connect(cfg, list(_by_url(cfg).values()), timeout)
 
 
-async def _connect(cfg: GcsConfig, groups: list, timeout: float):
+async def _connect(cfg: GcsConfig, groups: list, timeout: float, cls=None):
     quiet_mavsdk()
     instances, links = [], {}
     world = cfg.world.as_tuple() if cfg.world is not None else None
@@ -482,7 +545,8 @@ async def _connect(cfg: GcsConfig, groups: list, timeout: float):
                               for i in missing)
             raise LinkError(f"not found within {timeout:g} s: {names}")
         t = cfg.flight.command_timeout
-        links = {want[i][0].name: VehicleLink(want[i][0], found[i], world, t) for i in want}
+        cls = cls or VehicleLink
+        links = {want[i][0].name: cls(want[i][0], found[i], world, t) for i in want}
         return instances, links
     except BaseException:
         for m in instances:
@@ -492,10 +556,13 @@ async def _connect(cfg: GcsConfig, groups: list, timeout: float):
 
 async def close_all(instances, links: dict) -> None:
     """Wait for calls in flight, then close every link and MAVSDK instance (the setpoint
-    streams stop with them)."""
+    streams stop with them); link processes (gcs.flight.hosted.LinkHost) are stopped."""
     await asyncio.gather(*(v.drain() for v in links.values() if hasattr(v, "drain")))
     for v in links.values():
         v.close()
     for m in instances:
-        m.destroy()
+        if asyncio.iscoroutinefunction(getattr(m, "close", None)):
+            await m.close()
+        else:
+            m.destroy()
 

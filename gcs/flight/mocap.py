@@ -118,14 +118,12 @@ class MocapFusion:
 
     def attach_links(self, cfg: GcsConfig, links: dict) -> MocapFusion:
         """Forward each vehicle we fly (of `links`) its pose, through its own MAVSDK
-        mocap plugin (gcs.flight.mocap_io.MavsdkSink)."""
-        from gcs.flight.mocap_io import MavsdkSink
-
+        mocap plugin (gcs.flight.mocap_io.MavsdkSink, where the link's MAVSDK runs)."""
         for v in cfg.vehicles:
             link = links.get(v.name)
             if link is None or (v.role == "target" and v.target_mode != "fly"):
                 continue
-            self.attach(v.name, MavsdkSink(link.system, self.cfg),
+            self.attach(v.name, link.mocap_sink(self.cfg),
                         lambda link=link: link.origin)
         return self
 

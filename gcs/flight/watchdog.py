@@ -29,7 +29,8 @@ class Watchdog:
 
     def __init__(self, timeout: float, vehicles: Callable[[], Iterable],
                  on_stall: Callable[[float], None], on_error: Callable[[str, Exception], None],
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 last_beat: Callable[[], float] | None = None) -> None:
         self.timeout = timeout
         self._vehicles = vehicles
         self._on_stall = on_stall
@@ -41,6 +42,11 @@ class Watchdog:
         self._missed = 0.0  # a silence ended by a beat before this thread saw it
         self.stalls = 0  # how often it held
         self.tripped = False  # holding now (until the next beat)
+        # Beats from elsewhere (a link process reads the flight's from shared memory):
+        # last_beat() the time of the last one, <= 0 before the first (not guarding yet).
+        self._last_beat = last_beat
+        # told of every beat (its time; 0: guard no more)
+        self.relays: list[Callable[[float], None]] = []
 
     def beat(self) -> None:
         """The ground station is alive (any thread). A beat that ends a silence longer
@@ -51,6 +57,8 @@ class Watchdog:
         self._last = now
         if gap > self.timeout and self._thread is not None:
             self._missed = max(self._missed, gap)
+        for relay in self.relays:
+            relay(now)
 
     def start(self) -> Watchdog:
         if self._thread is None:
@@ -61,6 +69,9 @@ class Watchdog:
         return self
 
     def stop(self) -> None:
+        """Stop guarding (the flight is over); relays are told with a beat at time 0."""
+        for relay in self.relays:
+            relay(0.0)
         self._stop.set()
         if self._thread is not None:
             self._thread.join(2.0)
@@ -69,6 +80,11 @@ class Watchdog:
     def _run(self) -> None:
         tries: dict[str, float] = {}
         while not self._stop.wait(self.timeout / 4):
+            if self._last_beat is not None:
+                last = self._last_beat()
+                if last <= 0:
+                    continue
+                self._last = last
             stale = max(self._clock() - self._last, self._missed)
             self._missed = 0.0
             if stale <= self.timeout:

@@ -1,14 +1,12 @@
-"""Flight recording to MCAP: every tick record, the events and the mocap frames.
+"""Flight recordings in MCAP: every tick record, the events and the mocap frames, as JSON
+(topics and schemas: gcs.log.topics), readable by Foxglove.
 
-The recorder is an observer of the flight (gcs.flight.tick): the control tick hands it
-the tick's immutable record, which it only queues (a few microseconds); a writer thread
-encodes JSON and writes the MCAP file (topics and schemas: gcs.log.topics), so recording
-costs the loop almost nothing. The writer closes its chunk and flushes the file every
-`flush_every` seconds: a process killed with SIGKILL leaves a file that reads (with
-`gcs.log.reader.read_recording`) up to that moment. Times are the tick's wall-clock log
-time. The configuration is embedded as metadata ("swarmcap": names, roles, versions;
-"config": the configuration as JSON, and the TOML text when the flight was read from a
-file).
+`McapWriter` encodes and writes; the recorder process runs it (gcs.log.recorder). The
+writer closes its chunk and flushes the file when told (every second there): a file cut
+short reads, with `gcs.log.reader.read_recording`, up to its last flush. Times are the
+tick's wall-clock log time. The configuration is
+embedded as metadata ("swarmcap": names, roles, versions; "config": the configuration as
+JSON, and the TOML text when the flight was read from a file).
 """
 
 from __future__ import annotations
@@ -18,8 +16,6 @@ import json
 import math
 import os
 import platform
-import queue
-import threading
 import time
 from datetime import datetime
 from pathlib import Path
@@ -28,7 +24,7 @@ import msgspec
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from gcs.flight.tick import Event, Observer, TickRecord
+from gcs.flight.tick import Event, TickRecord
 from gcs.log import foxglove as fx
 from gcs.log.topics import (
     EVENTS,
@@ -46,7 +42,7 @@ from gcs.log.topics import (
 from mission import scene
 from mission.capture import PHASE_NAMES
 
-__all__ = ["Recorder", "config_json", "default_path"]
+__all__ = ["McapWriter", "config_json", "default_path"]
 
 LIFETIME = 0.5  # s: a vehicle no longer drawn (lost position) leaves Foxglove's scene
 ROUND = 4  # decimals kept: 0.1 mm, 0.1 mm/s; compresses far better than full doubles
@@ -112,48 +108,39 @@ def config_json(cfg) -> str:
     return json.dumps(conv(cfg))
 
 
-class Recorder(Observer):
-    """Records one flight of configuration `cfg` to `path`; `on_tick`, `on_event` and
-    `mocap` only queue; `close()` finishes the file."""
+class McapWriter:
+    """Writes one flight's MCAP file: `write(item)` for each queued item (a tick record,
+    an event, a mocap frame), `flush()` closes the chunk, `finish()` the file. Runs in
+    the recorder's process (Recorder), or anywhere a flight is rewritten."""
 
     def __init__(self, path: str | Path, cfg, config_text: str | None = None,
-                 command: str = "", flush_every: float = 1.0, scene_rate: float = 10.0,
-                 chunk_size: int = 512 * 1024, log=None) -> None:
+                 command: str = "", scene_rate: float = 10.0, chunk_size: int = 512 * 1024,
+                 mono0: float | None = None, wall0: int | None = None) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fp = open(self.path, "wb")  # noqa: SIM115 (closed by close())
+        self._fp = open(self.path, "wb")  # noqa: SIM115 (closed by finish())
         self._w = Writer(self._fp, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile=PROFILE, library="swarmcap")
         self.cfg = cfg
-        self.log = log
         self.names = [v.name for v in cfg.captures] + [cfg.target.name]
         self.n = len(self.names) - 1
-        self._mono0 = time.monotonic()
-        self._wall0 = time.time_ns()
-        self._flush_every = flush_every
+        self._mono0 = time.monotonic() if mono0 is None else mono0
+        self._wall0 = time.time_ns() if wall0 is None else wall0
         self._scene_every = 1.0 / scene_rate
         self._last_scene = -math.inf
-        self._q: queue.SimpleQueue = queue.SimpleQueue()
         self.messages = 0
-        self.tick_seconds: list[float] = []  # time each on_tick took in the control loop
-        self.dropped = 0
-        self.error: str | None = None
         self._k = 0  # the file's own tick count: control runs restart theirs
         self._ids: dict[str, int] = {}
         self._register()
         meta = {"schema_version": SCHEMA_VERSION, "captures": ",".join(self.names[:-1]),
                 "target": self.names[-1], "dt": repr(cfg.mission.dt), "command": command,
                 "started": datetime.now().astimezone().isoformat(timespec="seconds"),
-                "host": platform.node(), "pid": str(os.getpid())}
+                "host": platform.node(), "pid": str(os.getppid())}
         self._w.add_metadata("swarmcap", meta)
         conf = {"json": config_json(cfg)}
         if config_text is not None:
             conf["toml"] = config_text
         self._w.add_metadata("config", conf)
         self._w.flush()
-        self._thread = threading.Thread(target=self._run, name="swarmcap-recorder",
-                                        daemon=True)
-        self._thread.start()
 
     def _register(self) -> None:
         schema_ids = {}
@@ -173,65 +160,20 @@ class Recorder(Observer):
             chan(state_topic(name), "swarmcap.VehicleState")
             chan(pose_topic(name), "foxglove.PoseInFrame")
 
-    # -- the loop's side: queue only ---------------------------------------------------------
-
     def log_time(self, mono: float) -> int:
         return self._wall0 + int((mono - self._mono0) * 1e9)
 
-    def on_tick(self, record: TickRecord) -> None:
-        t0 = time.perf_counter()
-        self._q.put(("tick", record))
-        self.tick_seconds.append(time.perf_counter() - t0)
+    def write(self, item: tuple) -> None:
+        getattr(self, "_write_" + item[0])(*item[1:])
 
-    def on_event(self, event: Event) -> None:
-        self._q.put(("event", time.monotonic(), event))
+    def flush(self) -> None:
+        self._w.flush()
 
-    def mocap(self, frame_time: float, bodies: dict, raw: dict | None = None,
-              rejected=()) -> None:
-        """A mocap frame: `raw` {name: (position, quaternion wxyz)} as the source gave every
-        body (its axes), `bodies` the same for the mapped ones in the world ENU frame,
-        `rejected` the names rejected as outliers (the mocap thread calls this)."""
-        self._q.put(("mocap", frame_time, bodies, raw or {}, tuple(rejected)))
-
-    def close(self) -> dict:
-        """Write what is queued, finish the file (summary, footer); returns the stats."""
-        self._q.put(None)
-        self._thread.join(timeout=30)
-        cost = np.array(self.tick_seconds or [math.nan]) * 1e3
-        return {"path": str(self.path), "messages": self.messages,
-                "tick_cost_p50_ms": float(np.median(cost)),
-                "tick_cost_p99_ms": float(np.percentile(cost, 99)),
-                "bytes": self.path.stat().st_size if self.path.exists() else 0,
-                "error": self.error}
-
-    # -- the writer thread -----------------------------------------------------------------
-
-    def _run(self) -> None:
-        last_flush = time.monotonic()
+    def finish(self) -> None:
         try:
-            while True:
-                try:
-                    item = self._q.get(timeout=self._flush_every / 2)
-                except queue.Empty:
-                    item = ()
-                if item is None:
-                    break
-                if item:
-                    getattr(self, "_write_" + item[0])(*item[1:])
-                if time.monotonic() - last_flush >= self._flush_every:
-                    self._w.flush()
-                    last_flush = time.monotonic()
-        except Exception as e:  # noqa: BLE001 (recording must never stop the flight)
-            self.error = f"recording stopped: {e}"
-            if self.log:
-                self.log(f"recorder: {self.error}")
-            while self._q.get() is not None:
-                self.dropped += 1
+            self._w.finish()
         finally:
-            try:
-                self._w.finish()
-            finally:
-                self._fp.close()
+            self._fp.close()
 
     def _put(self, topic: str, ns: int, msg: dict) -> None:
         self._w.add_message(self._ids[topic], log_time=ns, publish_time=ns,
