@@ -23,6 +23,7 @@ import argparse
 import asyncio
 import contextlib
 import math
+import resource
 import sys
 import time
 from pathlib import Path
@@ -64,15 +65,23 @@ def main() -> int:
           f"{'closest m':>9}")
     for n in [n for n in a.n for _ in range(a.flights)]:
         with swarm_process(n, faults) as cfg:
-            cpu0, wall0 = time.process_time(), time.monotonic()
+            cpu0, wall0 = _cpu(), time.monotonic()
             s = asyncio.run(fly(cfg, FlyOptions(duration=a.duration), log=None))
-            cpu = 100 * (time.process_time() - cpu0) / (time.monotonic() - wall0)
+            cpu = 100 * (_cpu() - cpu0) / (time.monotonic() - wall0)
         print(f"{n:>6} + 1 {s['loop_p99_jitter_ms']:>13.2f} {s['loop_max_jitter_ms']:>13.2f} "
               f"{s['overruns']:>8} {s['telemetry_age_p99_ms']:>10.1f} {s['compute_p99_ms']:>11.2f} "
               f"{cpu:>9.1f} {str(s['captured']):>8} {s['min_separation_m'] or math.nan:>9.2f}",
               flush=True)
         bad += report_problems(s)
     return 1 if bad else 0
+
+
+def _cpu() -> float:
+    """CPU s of this process and its ended children: the ground station's link processes
+    and recorder (joined when the flight closes), not the running vehicles' process."""
+    me, kids = (resource.getrusage(w) for w in (resource.RUSAGE_SELF,
+                                                resource.RUSAGE_CHILDREN))
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def report_problems(s: dict) -> int:

@@ -81,6 +81,26 @@ def _measure(pid: int, start: float, span: float, out: dict) -> None:
     out["px4_cpu"] = 100 * (p1 - p0) / hz / (t1 - t0)
 
 
+def _closest(path: Path) -> str:
+    """When the closest pair of the recording came closest: mission time and mode."""
+    import numpy as np
+
+    from gcs.log.reader import read_recording
+
+    try:
+        r = read_recording(path)
+    except Exception as e:  # noqa: BLE001 (a figure of the table, not the table)
+        return f"unread: {e}"
+    if not len(r.t):
+        return ""
+    p = r.position
+    i, j = np.triu_indices(p.shape[1], 1)
+    d = np.linalg.norm(p[:, i] - p[:, j], axis=2)
+    k, q = np.unravel_index(np.nanargmin(d), d.shape)
+    return (f"{d[k, q]:.2f} m, {r.names[i[q]]}-{r.names[j[q]]} at t {r.t[k]:.1f} s "
+            f"({r.mode[k]})")
+
+
 def flight(n: int, duration: float, work: Path, speed: float | None, target: str,
            px4_dir: str) -> dict:
     cfg = work / "swarm.toml"
@@ -117,6 +137,7 @@ def flight(n: int, duration: float, work: Path, speed: float | None, target: str
         summary["mavsdk_drops"] = max(drops, default=0)
         summary.update(cpu)
         summary["n"] = n
+        summary["_closest_when"] = _closest(work / "flight.mcap")
         return summary
     finally:
         px4.send_signal(signal.SIGINT)
@@ -135,6 +156,8 @@ def main() -> int:
     ap.add_argument("--target", default="game", choices=["game", "flee", "straight"])
     ap.add_argument("--px4-dir", default=os.environ.get("PX4_DIR"))
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--keep", metavar="DIR", default=None,
+                    help="keep each flight's folder (recording, PX4 logs) under DIR")
     a = ap.parse_args()
     if not a.px4_dir:
         print("bench_px4: set PX4_DIR (or --px4-dir) to a PX4 SITL build", file=sys.stderr)
@@ -145,9 +168,15 @@ def main() -> int:
             f"{'PX4 %':>6} {'drops':>5} {'holds w/s/b':>11}")
     if not a.json:
         print(head, flush=True)
-    for n in [n for n in a.n for _ in range(a.flights)]:
-        with tempfile.TemporaryDirectory(prefix="bench-px4-") as d:
-            s = flight(n, a.duration, Path(d), a.speed_factor, a.target, a.px4_dir)
+    for k, n in enumerate([n for n in a.n for _ in range(a.flights)]):
+        if a.keep:
+            d = Path(a.keep) / f"flight-{k}-{n}+1"
+            d.mkdir(parents=True, exist_ok=True)
+            s = flight(n, a.duration, d, a.speed_factor, a.target, a.px4_dir)
+        else:
+            with tempfile.TemporaryDirectory(prefix="bench-px4-") as d:
+                s = flight(n, a.duration, Path(d), a.speed_factor, a.target, a.px4_dir)
+        s["closest_when"] = s.pop("_closest_when", "")
         rows.append(s)
         cap = f"{s['capture_time_s']:.1f}" if s["captured"] else "no"
         if not a.json:
@@ -160,12 +189,14 @@ def main() -> int:
         sys.path.insert(0, str(ROOT / "benchmarks"))
         from bench_gcs import report_problems
 
+        if not a.json:
+            print(f"           closest: {s['closest_when']}", flush=True)
         bad += report_problems(s)
     if a.json:
         keep = ("n", "captured", "capture_time_s", "loop_p99_jitter_ms", "overruns",
                 "telemetry_age_p99_ms", "min_separation_m", "gcs_cpu", "px4_cpu",
                 "mavsdk_drops", "watchdog_holds", "starved_holds", "blind_holds",
-                "recording_bytes", "wall_s")
+                "recording_bytes", "wall_s", "closest_when")
         print(json.dumps([{k: r.get(k) for k in keep} for r in rows], indent=1))
     return 1 if bad else 0
 

@@ -70,8 +70,8 @@ def rewrite(path: str) -> int:
 
     from gcs.cli.run import sim_layout
     from gcs.log.reader import read_recording
-    from gcs.log.replay import Replay
     from gcs.log.recorder import Recorder
+    from gcs.log.replay import Replay
 
     rec = read_recording(path)
     rp = Replay(rec)

@@ -109,6 +109,10 @@ class FlightConfig(Settings):
                                     doc="control ticks missed (overruns) within 2 s that "
                                         "make the loop starved: every vehicle is held, as "
                                         "for a stall (0: never)")
+    realtime: bool = setting(True, doc="run the control loop and the link processes at "
+                                       "real-time priority (SCHED_FIFO 20 and 10) where "
+                                       "the system allows it (root, CAP_SYS_NICE, "
+                                       "RLIMIT_RTPRIO)")
     state_rate: float = setting(50.0, unit="Hz", ge=5.0, le=250.0,
                                 doc="LOCAL_POSITION_NED asked of every vehicle (the state "
                                     "the mission reads)")

@@ -20,6 +20,7 @@ from collections.abc import Callable, Iterable
 from typing import TypeVar
 
 from mission.frames import GeoRef
+from sitl.priority import LINK_PRIORITY, realtime
 from sitl.sim_vehicle import SimVehicle
 from sitl.spec import VehicleSpec
 
@@ -88,6 +89,9 @@ class SimSwarm:
         self._loop = asyncio.new_event_loop()
 
         def main() -> None:
+            # stand-ins for autopilots on boards of their own: a ground station at
+            # real-time priority beside them must not starve them (sitl.priority)
+            realtime(True, LINK_PRIORITY)
             asyncio.set_event_loop(self._loop)
             try:
                 self._loop.run_until_complete(self._open())

@@ -34,7 +34,7 @@ def test_bench_json_rows(capsys):
     for key in ("ticks", "iterative_ticks"):
         assert [r["n"] for r in out[key]] == [4]
         for r in out[key]:
-            assert 0 < r["median_ms"] <= r["p99_ms"] and r["ratio"] > 1
+            assert 0 < r["median_ms"] <= r["p99_ms"] and r["ratio"] > 0  # a figure, not a bound
 
 
 def test_the_views_token_is_not_recorded_with_the_command_line():

@@ -180,8 +180,8 @@ def test_sigkill_leaves_a_whole_file(tmp_path):
 
 def test_mocap_frames_are_recorded_raw_and_converted(tmp_path):
     from gcs.cli.run import sim_layout
-    from gcs.log.topics import MOCAP
     from gcs.log.recorder import Recorder
+    from gcs.log.topics import MOCAP
 
     cfg, _ = sim_layout(1, ports=[1, 2])
     rec = Recorder(tmp_path / "m.mcap", cfg, log=None)
@@ -207,8 +207,8 @@ def test_two_control_runs_in_one_file_keep_every_tick(recorded_flight, tmp_path)
 
     from gcs.cli.run import sim_layout
     from gcs.log.metrics import timeline
-    from gcs.log.replay import Replay
     from gcs.log.recorder import Recorder
+    from gcs.log.replay import Replay
 
     full = read_recording(recorded_flight[0])
     replay = Replay(full)

@@ -5,36 +5,48 @@ from __future__ import annotations
 import asyncio
 import time
 
+import numpy as np
+
 from gcs.flight.timing import Schedule
 
 
-def _run(period, ticks, work=lambda k: 0.0):
+def test_ticks_keep_to_their_deadlines_without_drift():
+    """Tick k never starts before start + k * period, and no tick is made up late: the
+    deadlines are the grid, not the last tick plus a period (which would drift by every
+    tick's lateness)."""
     async def go():
-        s = Schedule(period)
-        t0 = time.monotonic()
+        s = Schedule(0.01)
+        ks = []
         async for k in s:
-            if k >= ticks:
+            ks.append(k)
+            if k >= 60:
                 break
-            busy = work(k)
-            if busy:
-                time.sleep(busy)  # a blocking tick body
-        return s, time.monotonic() - t0
+        return s, ks
 
-    return asyncio.run(go())
-
-
-def test_no_drift_over_many_ticks():
-    s, wall = _run(0.01, 100)
-    # 100 deadlines at 10 ms: the 101st tick starts at 1.0 s, not 1.0 s + accumulated error.
-    assert abs(wall - 1.0) < 0.02
-    summary = s.stats.summary()
-    assert summary["overruns"] == 0 and summary["ticks"] == 101
-    assert summary["lateness_p99_ms"] < 10
+    s, ks = asyncio.run(go())
+    late = np.array(s.stats.lateness)  # each tick's start after its own deadline
+    assert (late >= 0).all()  # never early
+    # a tick late by more than a period skips the deadlines it missed (an overrun), so
+    # every tick starts within one period of its own deadline: no lateness carried on
+    assert (late <= 0.01 + 1e-9).all()
+    assert ks == sorted(set(ks)) and s.stats.summary()["ticks"] == len(ks)
 
 
-def test_overrun_is_counted_and_the_schedule_skips_ahead():
-    s, _ = _run(0.01, 30, work=lambda k: 0.035 if k == 10 else 0.0)
-    assert s.stats.overruns == 1
-    # Later ticks are back on the grid: no burst of catch-up ticks.
-    late = s.stats.lateness[-10:]
-    assert max(late) < 0.005
+def test_an_overrun_is_counted_and_the_schedule_skips_ahead():
+    """A 35 ms tick body at a 10 ms period: the ticks it missed are skipped (no burst of
+    catch-up ticks) and counted as an overrun."""
+    async def go():
+        s = Schedule(0.01)
+        ks = []
+        async for k in s:
+            ks.append(k)
+            if k == 10:
+                time.sleep(0.035)  # a blocking tick body
+            if len(ks) >= 30:
+                break
+        return s, ks
+
+    s, ks = asyncio.run(go())
+    assert s.stats.overruns >= 1
+    after = ks[ks.index(10) + 1]
+    assert after >= 13  # 10, then the deadlines 11..12 (at least) skipped

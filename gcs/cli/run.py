@@ -24,6 +24,7 @@ from gcs.flight.lifecycle import Flight
 from gcs.flight.px4params import failsafe_rules
 from mission.params import from_dict as mission_from_dict
 from sitl.ports import PX4_BASE_PORT
+from sitl.priority import LOOP_PRIORITY, normal_priority, realtime
 
 __all__ = ["FlyOptions", "SIM_MOCAP", "ViewOptions", "fly", "sim_layout", "sim_mocap"]
 
@@ -137,6 +138,11 @@ async def fly(cfg: GcsConfig, opts: FlyOptions = FlyOptions(), log=print) -> dic
         _signals(flight, stack)
         if opts.view is not None:
             stack.enter_context(_operator_console(flight))
+        # the loop (and the threads it starts from here: the watchdog's) at real-time
+        # priority where allowed; the view's and the recorder's stay as they are
+        flight.summary_extra["realtime"] = realtime(cfg.flight.realtime, LOOP_PRIORITY)
+        if flight.summary_extra["realtime"]:
+            stack.callback(normal_priority)
         await flight.run(opts.duration, opts.stop_on_capture,
                          wait_start=opts.wait_start and opts.view is not None,
                          preflight_timeout=opts.preflight_timeout,

@@ -41,6 +41,7 @@ from mavsdk.plugins.telemetry import FlightMode, LandedState
 
 from gcs.flight.link import CommandError, LinkError, VehicleLink, _connect
 from gcs.flight.watchdog import Watchdog
+from sitl.priority import realtime
 
 __all__ = ["CMD_SIZE", "HEADER", "ROW_SIZE", "read_row", "serve"]
 
@@ -156,6 +157,7 @@ def serve(cfg, groups, shm_name: str, conn, notify, timeout: float) -> None:
     _die_with_parent()
     for sig in (signal.SIGINT, signal.SIGTERM):  # the flight decides how it ends
         signal.signal(sig, signal.SIG_IGN)
+    realtime(cfg.flight.realtime)  # before MAVSDK starts its threads: they inherit it
     from multiprocessing import shared_memory
 
     shm = shared_memory.SharedMemory(name=shm_name)
