@@ -178,6 +178,10 @@ def main() -> int:
                 s = flight(n, a.duration, Path(d), a.speed_factor, a.target, a.px4_dir)
         s["closest_when"] = s.pop("_closest_when", "")
         rows.append(s)
+        if s.get("loop_p99_jitter_ms") is None:  # did not fly: say why
+            print(f"{n:>6} + 1 did not fly: {s.get('failure') or s.get('error')}", flush=True)
+            bad += 1
+            continue
         cap = f"{s['capture_time_s']:.1f}" if s["captured"] else "no"
         if not a.json:
             print(f"{n:>6} + 1 {cap:>10} {s['loop_p99_jitter_ms']:>13.2f} {s['overruns']:>8} "

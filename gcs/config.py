@@ -60,6 +60,9 @@ class VehicleConfig(Settings):
     target_mode: str = setting("fly", choices=TARGET_MODES,
                                doc="a target: we fly its strategy, or only observe it")
     body: str | None = setting(None, doc="its mocap rigid body (default: its name)")
+    ulog_dir: str | None = setting(None, doc="where its PX4 writes its ULogs (`swarmcap px4` "
+                                             "sets it): the flight's summary lists those "
+                                             "written during the flight")
 
     @property
     def rigid_body(self) -> str:
@@ -331,7 +334,9 @@ def swarm_config_text(vehicles: list[VehicleConfig], arena: dict | None = None,
     for v in vehicles:
         out += ["[[vehicle]]", f'name = "{v.name}"', f'role = "{v.role}"', f'url = "{v.url}"',
                 f"system_id = {v.system_id}",
-                "origin = [{:.3f}, {:.3f}, {:.3f}]".format(*v.origin), ""]
+                "origin = [{:.3f}, {:.3f}, {:.3f}]".format(*v.origin)]
+        out += [f'ulog_dir = "{v.ulog_dir}"'] if v.ulog_dir else []
+        out += [""]
     out += ["[mission.arena]  # the geofence (world ENU, m)"]
     for k in ("lo", "hi"):
         out.append(f"{k} = [{', '.join(f'{c:g}' for c in arena[k])}]")
@@ -341,12 +346,14 @@ def swarm_config_text(vehicles: list[VehicleConfig], arena: dict | None = None,
 
 
 def swarm_vehicles(spawns: list[tuple[float, float, float]], system_ids: list[int],
-                   urls: list[str]) -> list[VehicleConfig]:
+                   urls: list[str], ulog_dirs: list[str] | None = None
+                   ) -> list[VehicleConfig]:
     """Vehicle entries for a started swarm: the last one is the target, the rest capture."""
     n = len(spawns)
     return [VehicleConfig(f"c{i + 1}" if i < n - 1 else "target",
                           "capture" if i < n - 1 else "target", urls[i], system_ids[i],
-                          tuple(float(c) for c in spawns[i]))
+                          tuple(float(c) for c in spawns[i]),
+                          ulog_dir=ulog_dirs[i] if ulog_dirs else None)
             for i in range(n)]
 
 

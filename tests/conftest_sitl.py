@@ -172,3 +172,86 @@ async def airborne(cfg, links=None, log=None, connect_fn=None, preflight_timeout
     await flight.takeoff()
     await flight.start_offboard()
     return instances, links, flight, watch
+
+
+# -- ground truth: `swarmcap sitl --states` / `swarmcap px4 --states` JSON lines -----------
+
+def read_states(path) -> list[dict]:
+    """The ground-truth lines written so far (a line being written is skipped)."""
+    import json
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            pass
+    return out
+
+
+def wait_for(pred, timeout: float, step: float = 0.25) -> bool:
+    """Poll `pred` until true (True) or `timeout` s (False)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(step)
+    return False
+
+
+def all_airborne(path, n: int, up: float = 1.2) -> bool:
+    """The first n vehicles armed, in Offboard, above `up` m (their last truth line)."""
+    s = read_states(path)
+    return bool(s) and all(v["armed"] and v["mode"] == "OFFBOARD"
+                           and v["position_enu"][2] > up for v in s[-1]["vehicles"][:n])
+
+
+def all_on_ground(path) -> bool:
+    """Every vehicle disarmed on the ground (its last truth line)."""
+    s = read_states(path)
+    return bool(s) and all(not v["armed"] and v["position_enu"][2] < 0.1
+                           for v in s[-1]["vehicles"])
+
+
+def assert_safe_ending(states: list[dict], config) -> None:
+    """Every vehicle ends disarmed on the ground and never left the configuration's
+    geofence by more than its margin (from the ground truth)."""
+    assert states, "no ground truth"
+    last = states[-1]["vehicles"]
+    assert all(not v["armed"] and v["position_enu"][2] < 0.1 for v in last), last
+    lo, hi = config.geofence
+    m = config.mission.safety.fence_margin
+    worst = 0.0
+    for line in states:
+        for v in line["vehicles"]:
+            p = v["position_enu"]
+            for k in range(3):
+                below = lo[k] - m - p[k] if k < 2 else 0.0
+                worst = max(worst, below, p[k] - hi[k] - m)
+    assert worst <= 0.0, f"left the geofence by {worst:.2f} m beyond its margin"
+
+
+def warm_up_numba() -> None:
+    """Compile (or load) the mission step, the target's strategy and the vehicle model
+    here once, so that numba's cache serves the ground stations and vehicles started by a
+    test instead of each compiling them."""
+    import numpy as np
+
+    from gcs.cli.run import sim_layout
+    from mission.evader import evader_command, initial_state, target_kernel, waypoint_array
+    from mission.step import Mission
+    from mission.vehicle import VehicleModel
+
+    cfg, _ = sim_layout(2, ports=[1, 2, 3])
+    pos = np.array([[0.0, 0, 3], [3.0, 0, 3]])
+    Mission(cfg.mission, 2).step(0.0, pos, np.zeros((2, 3)), np.array([0.0, 9, 3]),
+                                 np.zeros(3))
+    tk = target_kernel(cfg.mission.target)
+    evader_command(cfg.mission.kernel(), tk, np.array([0.0, 9, 3]), np.zeros(3), pos,
+                   np.zeros((2, 3)), np.ones(2, bool), waypoint_array(cfg.mission.target),
+                   initial_state(tk), np.zeros(3))
+    VehicleModel().step([1.0, 0.0, 0.0], 0.01)

@@ -22,7 +22,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
-from conftest_sitl import free_base_port
+from conftest_sitl import (
+    all_airborne,
+    all_on_ground,
+    assert_safe_ending,
+    free_base_port,
+    read_states,
+    wait_for,
+    warm_up_numba,
+)
 
 from gcs.config import load_config
 from gcs.log.reader import read_recording
@@ -67,39 +75,6 @@ class Result:
 
 
 
-def _states(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            pass  # a line being written
-    return out
-
-
-def _wait(pred, timeout: float, step: float = 0.25) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(step)
-    return False
-
-
-def _airborne(path: Path, n: int) -> bool:
-    s = _states(path)
-    return bool(s) and all(v["armed"] and v["mode"] == "OFFBOARD" and v["position_enu"][2] > 1.2
-                           for v in s[-1]["vehicles"][:n])
-
-
-def _on_ground(path: Path) -> bool:
-    s = _states(path)
-    return bool(s) and all(not v["armed"] and v["position_enu"][2] < 0.1
-                           for v in s[-1]["vehicles"])
-
-
 def _fly(sc: Scenario, cfg: Path, rec: Path, tmp: Path, states: Path, sitl,
          tag: str = "") -> tuple[int | None, dict | None, str]:
     out, err = tmp / f"fly{tag}.json", tmp / f"fly{tag}.err"
@@ -108,7 +83,7 @@ def _fly(sc: Scenario, cfg: Path, rec: Path, tmp: Path, states: Path, sitl,
     with out.open("w") as fo, err.open("w") as fe:
         p = subprocess.Popen(args, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL, cwd=tmp)
         if sc.fault or sc.signals or sc.stop or sc.kill:
-            if _wait(lambda: _airborne(states, sc.vehicles) or p.poll() is not None, 60):
+            if wait_for(lambda: all_airborne(states, sc.vehicles) or p.poll() is not None, 60):
                 time.sleep(1.5)  # into the mission
                 if sc.fault:
                     sitl.stdin.write(sc.fault + "\n")
@@ -147,69 +122,48 @@ def run(sc: Scenario, tmp: Path) -> Result:
          *FAST, *sc.sitl], stdin=subprocess.PIPE, stdout=(tmp / "sitl.log").open("w"),
         stderr=subprocess.STDOUT, text=True, cwd=tmp)
     try:
-        assert _wait(lambda: cfg.exists() and states.exists(), 90), (tmp / "sitl.log").read_text()
+        ready = wait_for(lambda: cfg.exists() and states.exists(), 90)
+        assert ready, (tmp / "sitl.log").read_text()
         cfg.write_text(cfg.read_text() + sc.flight)
         rec = tmp / "flight.mcap"
         rc, summary, err = _fly(sc, cfg, rec, tmp, states, sitl)
         second = second_rc = None
         if sc.second:
-            _wait(lambda: _on_ground(states), 30)
+            wait_for(lambda: all_on_ground(states), 30)
             second_rc, second, _ = _fly(Scenario("again"), cfg, tmp / "again.mcap", tmp,
                                         states, sitl, "2")
         # whatever the ground station did, PX4's own failsafes may still be landing some
-        _wait(lambda: _on_ground(states), 40)
+        wait_for(lambda: all_on_ground(states), 40)
     finally:
         sitl.send_signal(signal.SIGINT)
         try:
             sitl.wait(20)
         except subprocess.TimeoutExpired:
             sitl.kill()
-    return Result(sc, rc, summary, err, _states(states), load_config(cfg), rec, second,
+    return Result(sc, rc, summary, err, read_states(states), load_config(cfg), rec, second,
                   second_rc, time.monotonic() - t0)
 
 
-SCENARIOS = [
-    Scenario("deaf_from_start", sitl=["--fault", "1:deaf@0"], duration=4.0),
-    Scenario("deaf_mid_flight", fault="1:deaf", duration=8.0),
-    Scenario("link_cut", fault="1:cut"),
-    Scenario("mute", fault="1:mute"),
-    Scenario("weak", sitl=["--fault", "1:weak@0"]),
-    Scenario("battery", fault="1:battery", duration=14.0),
-    Scenario("target_silent", fault="3:cut"),
-    Scenario("gcs_killed", kill=True, duration=30.0),
+SCENARIOS = [  # the longest first: two at a time, they pack tighter
     Scenario("signals_then_second_flight", signals=["SIGTERM", "SIGINT"], duration=30.0,
              second=True),
+    Scenario("deaf_mid_flight", fault="1:deaf", duration=8.0),
+    Scenario("battery", fault="1:battery", duration=14.0),
+    Scenario("weak", sitl=["--fault", "1:weak@0"]),
+    Scenario("link_cut", fault="1:cut"),
+    Scenario("target_silent", fault="3:cut"),
     Scenario("watchdog_stall", stop=True, duration=6.0),
+    Scenario("mute", fault="1:mute"),
     Scenario("origin_offset", sitl=["--alt-bias", "1.0", "-1.0", "0.6"]),
+    Scenario("gcs_killed", kill=True, duration=30.0),
+    Scenario("deaf_from_start", sitl=["--fault", "1:deaf@0"], duration=4.0),
     Scenario("unsafe_px4_params", fly=[], duration=3.0),
 ]
 
 
-def _warm_up() -> None:
-    """Compile (or load) the mission step, the target's strategy and the vehicle model
-    here once, so that numba's cache serves the ground stations and vehicles started
-    below instead of each compiling them."""
-    import numpy as np
-
-    from gcs.cli.run import sim_layout
-    from mission.evader import evader_command, initial_state, target_kernel, waypoint_array
-    from mission.step import Mission
-    from mission.vehicle import VehicleModel
-
-    cfg, _ = sim_layout(2, ports=[1, 2, 3])
-    pos = np.array([[0.0, 0, 3], [3.0, 0, 3]])
-    Mission(cfg.mission, 2).step(0.0, pos, np.zeros((2, 3)), np.array([0.0, 9, 3]),
-                                 np.zeros(3))
-    tk = target_kernel(cfg.mission.target)
-    evader_command(cfg.mission.kernel(), tk, np.array([0.0, 9, 3]), np.zeros(3), pos,
-                   np.zeros((2, 3)), np.ones(2, bool), waypoint_array(cfg.mission.target),
-                   initial_state(tk), np.zeros(3))
-    VehicleModel().step([1.0, 0.0, 0.0], 0.01)
-
-
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
-    _warm_up()
+    warm_up_numba()
     tmp = tmp_path_factory.mktemp("faults")
     with ThreadPoolExecutor(2) as pool:
         futs = {sc.name: pool.submit(run, sc, tmp / sc.name) for sc in SCENARIOS}
@@ -229,24 +183,6 @@ def _get(results, name: str) -> Result:
     return r
 
 
-def _safe_ending(r: Result) -> None:
-    """Every vehicle ends disarmed on the ground and never left the geofence by more than
-    its margin (from the ground truth)."""
-    assert r.states, "no ground truth"
-    last = r.states[-1]["vehicles"]
-    assert all(not v["armed"] and v["position_enu"][2] < 0.1 for v in last), last
-    lo, hi = r.config.geofence
-    m = r.config.mission.safety.fence_margin
-    worst = 0.0
-    for line in r.states:
-        for v in line["vehicles"]:
-            p = v["position_enu"]
-            for k in range(3):
-                below = lo[k] - m - p[k] if k < 2 else 0.0
-                worst = max(worst, below, p[k] - hi[k] - m)
-    assert worst <= 0.0, f"left the geofence by {worst:.2f} m beyond its margin"
-
-
 def _outcomes(r: Result) -> dict[str, dict]:
     assert r.summary is not None, r.stderr[-2000:]
     return {o["name"]: o for o in r.summary["outcomes"]}
@@ -263,7 +199,7 @@ def _recording_complete(r: Result) -> None:
 
 def test_a_vehicle_deaf_from_the_start_keeps_every_vehicle_on_the_ground(results):
     r = _get(results, "deaf_from_start")
-    _safe_ending(r)
+    assert_safe_ending(r.states, r.config)
     assert r.rc == 1, r.stderr[-2000:]  # could not start, all on the ground
     assert "c1" in r.summary["failure"] and "did not answer" in r.summary["failure"]
     assert {o["state"] for o in _outcomes(r).values()} == {"disarmed"}
@@ -272,7 +208,7 @@ def test_a_vehicle_deaf_from_the_start_keeps_every_vehicle_on_the_ground(results
 
 def test_a_vehicle_deaf_to_land_is_handed_to_its_failsafe_and_lands(results):
     r = _get(results, "deaf_mid_flight")
-    _safe_ending(r)
+    assert_safe_ending(r.states, r.config)
     c1 = _outcomes(r)["c1"]
     assert "refused land" in c1["what"] and "offboard-loss failsafe" in c1["what"]
     assert "c1 refuses land" in _events(r)
@@ -281,7 +217,7 @@ def test_a_vehicle_deaf_to_land_is_handed_to_its_failsafe_and_lands(results):
 
 def test_a_cut_link_leaves_that_vehicle_to_its_failsafe_which_lands_it(results):
     r = _get(results, "link_cut")
-    _safe_ending(r)
+    assert_safe_ending(r.states, r.config)
     out = _outcomes(r)
     assert out["c1"]["state"] == "left to failsafe" and r.rc == 3
     assert out["c2"]["state"] == out["target"]["state"] == "landed"
@@ -291,7 +227,7 @@ def test_a_cut_link_leaves_that_vehicle_to_its_failsafe_which_lands_it(results):
 
 def test_a_mute_vehicle_still_lands_on_the_land_it_cannot_acknowledge(results):
     r = _get(results, "mute")
-    _safe_ending(r)
+    assert_safe_ending(r.states, r.config)
     assert _outcomes(r)["c1"]["state"] in ("left to failsafe", "unknown") and r.rc == 3
     assert "land sent" in _outcomes(r)["c1"]["what"]
     _recording_complete(r)
@@ -299,7 +235,7 @@ def test_a_mute_vehicle_still_lands_on_the_land_it_cannot_acknowledge(results):
 
 def test_a_weak_vehicle_fails_the_take_off_and_every_vehicle_lands(results):
     r = _get(results, "weak")
-    _safe_ending(r)
+    assert_safe_ending(r.states, r.config)
     assert r.rc == 1 and "take-off: not at 2 m" in r.summary["failure"]
     assert "c1" in r.summary["failure"]
     assert not r.summary["started"]
@@ -308,7 +244,7 @@ def test_a_weak_vehicle_fails_the_take_off_and_every_vehicle_lands(results):
 
 def test_a_draining_battery_lands_that_vehicle_and_the_others_go_on(results):
     r = _get(results, "battery")
-    _safe_ending(r)
+    assert_safe_ending(r.states, r.config)
     assert r.rc == 0, r.stderr[-2000:]
     assert "c1: battery" in _events(r) and "c1" in r.summary.get("faulted", [])
     assert "battery" in _outcomes(r)["c1"]["what"]
@@ -317,7 +253,7 @@ def test_a_draining_battery_lands_that_vehicle_and_the_others_go_on(results):
 
 def test_a_silent_target_stops_the_chase_and_is_named(results):
     r = _get(results, "target_silent")
-    _safe_ending(r)
+    assert_safe_ending(r.states, r.config)
     assert "target target lost" in _events(r)
     assert _outcomes(r)["target"]["state"] == "left to failsafe" and r.rc == 3
     rec = read_recording(r.recording)
@@ -327,7 +263,7 @@ def test_a_silent_target_stops_the_chase_and_is_named(results):
 def test_killing_the_ground_station_leaves_px4s_failsafe_landing_in_the_fence(results):
     r = _get(results, "gcs_killed")
     assert r.rc == -signal.SIGKILL and r.summary is None
-    _safe_ending(r)
+    assert_safe_ending(r.states, r.config)
     # the recorder's process, which the kill does not reach, finished the file
     rec = read_recording(r.recording)
     assert not rec.truncated and len(rec) > 30
@@ -335,7 +271,7 @@ def test_killing_the_ground_station_leaves_px4s_failsafe_landing_in_the_fence(re
 
 def test_sigterm_lands_a_second_signal_reports_and_a_second_flight_arms(results):
     r = _get(results, "signals_then_second_flight")
-    _safe_ending(r)
+    assert_safe_ending(r.states, r.config)
     assert r.rc == 0, r.stderr[-2000:]
     ev = _events(r)
     assert "SIGTERM: landing all" in ev and "SIGINT again: still landing" in ev
@@ -349,7 +285,7 @@ def test_sigterm_lands_a_second_signal_reports_and_a_second_flight_arms(results)
 
 def test_a_watchdog_hold_never_resumed_is_in_the_summary(results):
     r = _get(results, "watchdog_stall")
-    _safe_ending(r)
+    assert_safe_ending(r.states, r.config)
     assert r.summary["watchdog_hold_unresolved"], _events(r)
     assert r.summary["watchdog_holds"] >= 1 and r.rc == 0
     _recording_complete(r)
@@ -357,7 +293,7 @@ def test_a_watchdog_hold_never_resumed_is_in_the_summary(results):
 
 def test_take_off_is_judged_above_home_whatever_the_local_origin(results):
     r = _get(results, "origin_offset")
-    _safe_ending(r)
+    assert_safe_ending(r.states, r.config)
     assert r.rc == 0 and r.summary["started"], r.summary["failure"]
 
 

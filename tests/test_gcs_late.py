@@ -6,6 +6,7 @@ loopback, real MAVSDK 4, link processes as `swarmcap fly` runs them."""
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import time
 
 import numpy as np
@@ -140,10 +141,13 @@ class _Slow:
 
 
 def test_a_starved_control_loop_holds_every_vehicle():
-    """Ticks 0.08 s long (the period is 0.03 s), shorter than the watchdog's 0.25 s: the
-    watchdog never trips, but the loop misses ticks, so the flight holds every vehicle
-    (PX4's Hold) and says so; the hold stands until the operator resumes."""
+    """Ticks 0.08 s long (the period is 0.03 s), far shorter than the watchdog's (0.6 s
+    here, so that a busy machine's own stalls on top do not trip it): the watchdog never
+    trips, but the loop misses ticks, so the flight holds every vehicle (PX4's Hold) and
+    says so; the hold stands until the operator resumes."""
     cfg, specs = sim_layout(2, ports=free_udp_ports(3))
+    cfg = dataclasses.replace(cfg, flight=dataclasses.replace(cfg.flight,
+                                                              watchdog_timeout=0.6))
 
     async def go():
         hosts, links, flight, watch = await airborne(cfg)

@@ -21,6 +21,7 @@ keys = ("PX4_SYS_AUTOSTART", "PX4_SIM_MODEL", "PX4_SIMULATOR", "PX4_SIM_SPEED_FA
 json.dump({{"argv": sys.argv[1:], "cwd": os.getcwd(),
            "env": {{k: os.environ.get(k) for k in keys}}}}, open("started.json", "w"))
 signal.signal(signal.SIGINT, lambda *_: (open("stopped", "w").write("SIGINT"), sys.exit(0)))
+print("Startup script returned successfully", flush=True)  # PX4's ready line
 while True:
     time.sleep(0.05)
 """
@@ -33,6 +34,9 @@ def _fake_build(tmp_path):
     px4 = build / "bin" / "px4"
     px4.write_text(FAKE_PX4.format(python=sys.executable))
     px4.chmod(px4.stat().st_mode | stat.S_IEXEC)
+    client = build / "bin" / "px4-mavlink"  # the harness quiets links through it
+    client.write_text(f"#!{sys.executable}\nimport sys\nsys.exit(0)\n")
+    client.chmod(client.stat().st_mode | stat.S_IEXEC)
     return tmp_path / "PX4-Autopilot"
 
 

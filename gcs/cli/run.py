@@ -14,6 +14,7 @@ import asyncio
 import contextlib
 import signal
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -74,6 +75,7 @@ async def fly(cfg: GcsConfig, opts: FlyOptions = FlyOptions(), log=print) -> dic
         print(text, file=sys.stdout if log else sys.stderr, flush=True)
 
     sys.setswitchinterval(SWITCH_INTERVAL)
+    started = time.time()
 
     # MAVSDK in link processes (its callbacks off this interpreter's GIL); one MAVSDK
     # instance per link with mocap, so each vision pose reaches its own vehicle only
@@ -150,11 +152,25 @@ async def fly(cfg: GcsConfig, opts: FlyOptions = FlyOptions(), log=print) -> dic
         if fusion is not None:
             flight.summary_extra.update(fusion.summary())
     summary = flight.summary()
+    logs = ulogs(cfg, started)
+    if logs:
+        summary["ulogs"] = logs
     if rec is not None:
         summary.update({"recording": rec["path"], "recording_bytes": rec["bytes"],
                         "recording_tick_cost_p50_ms": rec["tick_cost_p50_ms"],
                         "recording_tick_cost_p99_ms": rec["tick_cost_p99_ms"]})
     return summary
+
+
+def ulogs(cfg: GcsConfig, since: float) -> dict[str, list[str]]:
+    """Each vehicle's ULogs (in its `ulog_dir`, PX4's log/<date>/*.ulg) written since
+    `since` (epoch s): {name: paths}; vehicles without a ulog_dir are left out."""
+    out = {}
+    for v in cfg.vehicles:
+        if v.ulog_dir:
+            logs = sorted(Path(v.ulog_dir).glob("*/*.ulg"))
+            out[v.name] = [str(p) for p in logs if p.stat().st_mtime >= since]
+    return out
 
 
 def _mocap(cfg: GcsConfig, opts: FlyOptions, links: dict, stack):

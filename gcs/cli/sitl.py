@@ -161,7 +161,8 @@ def write_states(swarm, f) -> None:
                  "armed": bool(v.autopilot.armed), "mode": v.autopilot.nav_mode.name}
                 for v in swarm.vehicles]
 
-    line = {"t": round(swarm.elapsed(), 3), "vehicles": swarm.call(read)}
+    line = {"t": round(swarm.elapsed(), 3), "wall": round(time.time(), 3),
+            "vehicles": swarm.call(read)}
     f.write(json.dumps(line) + "\n")
     f.flush()
 
@@ -241,17 +242,20 @@ def main(args: argparse.Namespace) -> int:
 
 
 def write_config(path: Path, n: int, spacing: float, host: str = "127.0.0.1",
-                 relayed: bool = False) -> None:
+                 relayed: bool = False, work: Path | None = None) -> None:
     """The ground station's configuration: instance i offset i * spacing m east; through
-    the relay, each vehicle on its own port (sitl.relay)."""
+    the relay, each vehicle on its own port (sitl.relay); with `work` (PX4's instance
+    folders), where each instance writes its ULogs."""
     from gcs.config import arena_for, swarm_config_text, swarm_vehicles
     from sitl.relay import relay_port
 
     spawns = [(i * spacing, 0.0, 0.0) for i in range(n)]
     urls = [f"udpin://{host}:{relay_port(i) if relayed else offboard_port(i)}"
             for i in range(n)]
-    path.write_text(swarm_config_text(swarm_vehicles(spawns, [i + 1 for i in range(n)], urls),
-                                      arena_for(n - 1, spawns)))
+    ulogs = ([str((work / f"instance_{i}" / "log").resolve()) for i in range(n)]
+             if work is not None else None)
+    path.write_text(swarm_config_text(swarm_vehicles(spawns, [i + 1 for i in range(n)], urls,
+                                                     ulogs), arena_for(n - 1, spawns)))
 
 
 def add_px4_arguments(p: argparse.ArgumentParser) -> None:
@@ -315,7 +319,8 @@ def main_px4(args: argparse.Namespace) -> int:
     work = Path(args.work)
     started = time.time()
     procs = start_instances(build, args.vehicles, work, args.fresh, args.speed_factor)
-    write_config(Path(args.config_out), args.vehicles, args.spacing, relayed=relayed)
+    write_config(Path(args.config_out), args.vehicles, args.spacing, relayed=relayed,
+                 work=work)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set())
                 for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -358,7 +363,8 @@ def main_px4(args: argparse.Namespace) -> int:
 
 
 def _write_truth(truth, relay, started: float, f) -> None:
-    line = {"t": round(time.time() - started, 3), "vehicles": truth.read()}
+    now = time.time()
+    line = {"t": round(now - started, 3), "wall": round(now, 3), "vehicles": truth.read()}
     f.write(json.dumps(line) + "\n")
     f.flush()
 

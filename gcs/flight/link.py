@@ -371,13 +371,17 @@ class VehicleLink(LinkReadout):
 
     async def request_streams(self, rates: dict[str, float]) -> list[str]:
         """Each stream of `rates` (gcs.flight.streams) asked for in turn; the names of
-        those the vehicle refused or did not answer (it streams them as before)."""
+        those the vehicle refused or did not answer (it streams them as before). A vehicle
+        that does not answer one is not asked the rest (each would wait its timeout)."""
         refused = []
-        for name, hz in rates.items():
+        names = list(rates)
+        for k, name in enumerate(names):
             try:
-                await self.set_message_rate(name, hz)
-            except CommandError:
+                await self.set_message_rate(name, rates[name])
+            except CommandError as e:
                 refused.append(name)
+                if e.result == "TIMEOUT":
+                    return refused + names[k + 1:]
         return refused
 
     # -- parameters ---------------------------------------------------------------------------

@@ -1,0 +1,405 @@
+"""The PX4 tier: the ground station flying real PX4 SITL (SIH quadrotor), judged from PX4's
+own state. Run when `$PX4_DIR` names a PX4 build (`make px4_sitl_default`; CI: the one in
+../shared/px4-sitl), skipped otherwise.
+
+One swarm of 4 + 1 instances (`swarmcap px4 --vehicles 5 --fresh --states --faults-from-
+stdin`) flies, in order, as a user would:
+
+1. `swarmcap fly` with PX4's default failsafes: refused, each parameter named, nothing arms.
+2. `--set-params`, the game target: captured; the ring from the recording and from SIH's
+   truth; c1's link cut both ways in the ring (the harness's relay): PX4 leaves Offboard
+   and lands it, the other three keep the ring, the summary names c1; c2's telemetry made
+   late (the relay's latency): held out of the ring, then back; SIGTERM to the ground
+   station: every vehicle lands and disarms, and the summary lists each one's ULogs.
+3. A second flight on the same instances, the fleeing target: captured; the ground station
+   SIGKILLed in the ring: every PX4 lands on its own failsafe, none above the fence top, the
+   recording whole.
+
+Then the stand-in held to PX4: flight 2's scenario up to the cut flown on our simulated
+vehicles (`swarmcap sitl`), the figures side by side (`benchmarks/bench_standin.py` is the
+sweep; `sitl_tolerances` says why the bounds are what they are).
+
+Truth: SIH's HIL_STATE_QUATERNION and PX4's heartbeat on the display link (19410 + i), as
+`swarmcap px4 --states` writes them. Everything on loopback; PX4's ports are fixed, so this
+module runs its flights one at a time.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest_sitl import (
+    all_airborne,
+    all_on_ground,
+    assert_safe_ending,
+    free_base_port,
+    read_states,
+    wait_for,
+    warm_up_numba,
+)
+
+from gcs.analysis.standin import compare, flight_figures, sitl_tolerances
+from gcs.config import load_config
+from gcs.log.reader import read_recording
+from sitl.px4 import Px4NotFound, px4_build
+
+SWARMCAP = [sys.executable, "-m", "gcs.cli"]
+
+
+def _build() -> str | None:
+    try:
+        px4_build(os.environ.get("PX4_DIR"))
+    except Px4NotFound:
+        return None
+    return os.environ["PX4_DIR"]
+
+
+PX4_DIR = _build()
+pytestmark = pytest.mark.skipif(PX4_DIR is None, reason="no PX4 SITL build: set PX4_DIR "
+                                "to one (make px4_sitl_default) to fly the PX4 tier")
+
+N = 4  # capture UAVs; the target is the fifth instance
+RING_S = 12.0  # s of ring after the vehicles are up before c1's link is cut (capture: 4-7 s)
+EKF_ERROR = 0.5  # m, a UAV's mean distance to the target on the truth against the ring's
+RING_ON_TRUTH = 1.0  # m, any one truth sample against the ring's radius (0.56 m seen)
+
+
+@dataclass
+class Flight:
+    rc: int | None
+    summary: dict | None
+    stderr: str
+    recording: Path
+    marks: dict[str, float] = field(default_factory=dict)  # wall s of what the test did
+
+
+class Swarm:
+    """`swarmcap px4` in a folder of its own: its configuration, its truth, its stdin."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.cfg = tmp / "swarm.toml"
+        self.states = tmp / "states.jsonl"
+        self.log = tmp / "px4.out"
+        self.proc = subprocess.Popen(
+            [*SWARMCAP, "px4", "--vehicles", str(N + 1), "--fresh", "--work", str(tmp / "px4"),
+             "--config-out", str(self.cfg), "--states", str(self.states), "--faults-from-stdin",
+             "--px4-dir", PX4_DIR], stdin=subprocess.PIPE, stdout=self.log.open("w"),
+            stderr=subprocess.STDOUT, text=True, cwd=tmp)
+
+    def ready(self) -> bool:
+        return wait_for(lambda: "Ctrl-C stops" in self.log.read_text()
+                        or self.proc.poll() is not None, 120) and self.proc.poll() is None
+
+    def fault(self, text: str) -> None:
+        self.proc.stdin.write(text + "\n")
+        self.proc.stdin.flush()
+
+    def truth(self, since: float = 0.0, until: float = float("inf")) -> list[dict]:
+        return [s for s in read_states(self.states) if since <= s["wall"] <= until]
+
+    def stop(self) -> int | None:
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            return self.proc.wait(60)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            return None
+
+
+def _fly(swarm: Swarm, name: str, cfg: Path, args: list[str], during=None) -> Flight:
+    """`swarmcap fly cfg --headless --json` + args; `during(proc, marks)` acts mid-flight."""
+    out, err = swarm.tmp / f"{name}.json", swarm.tmp / f"{name}.err"
+    rec = swarm.tmp / f"{name}.mcap"
+    marks: dict[str, float] = {"start": time.time()}
+    with out.open("w") as fo, err.open("w") as fe:
+        p = subprocess.Popen([*SWARMCAP, "fly", str(cfg), "--headless", "--json", "--record",
+                              str(rec), *args], stdout=fo, stderr=fe,
+                             stdin=subprocess.DEVNULL, cwd=swarm.tmp)
+        try:
+            if during is not None:
+                during(p, marks)
+            rc = p.wait(timeout=240)
+        except BaseException:
+            p.kill()
+            p.wait()
+            raise
+    marks["end"] = time.time()
+    text = out.read_text()
+    try:
+        summary = json.loads(text) if text.strip() else None
+    except json.JSONDecodeError:
+        summary = None
+    return Flight(rc, summary, err.read_text(), rec, marks)
+
+
+def _up(swarm: Swarm, p: subprocess.Popen, marks: dict) -> None:
+    """Until every vehicle is airborne in Offboard (the mission's start), marked "up"."""
+    ok = wait_for(lambda: all_airborne(swarm.states, N + 1) or p.poll() is not None, 90)
+    assert ok and p.poll() is None, "the vehicles did not get airborne in Offboard"
+    marks["up"] = time.time()
+
+
+def _game_cut_sigterm(swarm: Swarm):
+    def during(p, marks):
+        _up(swarm, p, marks)
+        time.sleep(RING_S)
+        marks["cut"] = time.time()
+        swarm.fault("1:cut@0-20")
+        # PX4 takes c1 out of Offboard on its own (offboard loss: land)
+        wait_for(lambda: _vehicle(swarm.truth()[-1:], 1, lambda v: v["mode"] != "OFFBOARD"),
+                 20)
+        marks["c1_left"] = time.time()
+        time.sleep(6.0)  # the three re-form the ring
+        # c2's telemetry 0.3 s late each way for 8 s: held out of the ring, then back
+        marks["late"] = time.time()
+        swarm.fault("2:latency=0.3@0-8")
+        time.sleep(14.0)  # the round trip (1 Hz pings, median of 5) shows it both ways
+        marks["sigterm"] = time.time()
+        p.send_signal(signal.SIGTERM)
+    return during
+
+
+def _flee_kill(swarm: Swarm):
+    def during(p, marks):
+        _up(swarm, p, marks)
+        time.sleep(RING_S - 2.0)  # captured 4-6 s after the start
+        marks["kill"] = time.time()
+        p.kill()
+    return during
+
+
+def _vehicle(lines: list[dict], sysid: int, pred) -> bool:
+    return bool(lines) and pred(lines[-1]["vehicles"][sysid - 1])
+
+
+@pytest.fixture(scope="module")
+def px4(tmp_path_factory):
+    warm_up_numba()
+    tmp = tmp_path_factory.mktemp("px4")
+    swarm = Swarm(tmp)
+    out: dict = {"swarm": swarm}
+    pool, standin = ThreadPoolExecutor(1), None
+    try:
+        assert swarm.ready(), swarm.log.read_text()[-3000:]
+        out["refused"] = _fly(swarm, "refused", swarm.cfg, ["--duration", "5"])
+        out["game"] = _fly(swarm, "game", swarm.cfg, ["--set-params", "--duration", "120"],
+                           _game_cut_sigterm(swarm))
+        wait_for(lambda: all_on_ground(swarm.states), 40)
+        out["game"].marks["landed"] = time.time()
+        flee = tmp / "flee.toml"
+        flee.write_text(swarm.cfg.read_text() + '\n[mission.target]\nstrategy = "flee"\n')
+        out["flee"] = _fly(swarm, "flee", flee, ["--set-params", "--duration", "120"],
+                           _flee_kill(swarm))
+        # while PX4's failsafes land the swarm on their own: the stand-in's flight
+        standin = pool.submit(_standin, tmp_path_factory.mktemp("standin"))
+        out["flee_landed"] = wait_for(lambda: all_on_ground(swarm.states), 90)
+        out["flee"].marks["landed"] = time.time()
+    except Exception as e:  # noqa: BLE001 (each test reports what it lacks)
+        out["error"] = e
+    finally:
+        out["stop_rc"] = swarm.stop()
+    if standin is not None:
+        try:
+            out["standin"] = standin.result(timeout=240)
+        except Exception as e:  # noqa: BLE001 (its test reports it)
+            out["standin_error"] = e
+    pool.shutdown()
+    out["config"] = load_config(swarm.cfg)
+    out["truth"] = read_states(swarm.states)
+    yield out
+
+
+def _get(px4, name: str) -> Flight:
+    if name not in px4:
+        raise AssertionError(f"flight {name} not flown: {px4.get('error')!r}\n"
+                             + px4["swarm"].log.read_text()[-2000:])
+    return px4[name]
+
+
+def _between(px4, t0: float, t1: float) -> list[dict]:
+    return [s for s in px4["truth"] if t0 <= s["wall"] <= t1]
+
+
+def _ring(lines: list[dict], sysids: list[int], target: int = N + 1) -> np.ndarray:
+    """(K, len(sysids)) true horizontal-and-vertical distance of each to the target."""
+    p = np.array([[v["position_enu"] for v in s["vehicles"]] for s in lines])
+    return np.linalg.norm(p[:, [i - 1 for i in sysids]] - p[:, [target - 1]], axis=2)
+
+
+def _wobble(rec, t0: float, t1: float, names: list[str]) -> dict[str, float]:
+    """Each capture UAV's ring wobble (RMS of its distance to the target about its mean)
+    over the recording's wall-clock window [t0, t1]."""
+    wall = rec.wall * 1e-9
+    k = (wall >= t0) & (wall <= t1)
+    out = {}
+    for name in names:
+        i = rec.captures.index(name)
+        d = np.linalg.norm(rec.position[k, i] - rec.position[k, -1], axis=1)
+        d = d[np.isfinite(d)]
+        out[name] = float(np.sqrt(np.mean((d - d.mean()) ** 2)))
+    return out
+
+
+def test_default_failsafes_are_refused_naming_each_parameter_and_nothing_arms(px4):
+    f = _get(px4, "refused")
+    assert f.rc == 1, f.stderr[-2000:]
+    failure = f.summary["failure"]
+    for name in ("COM_OBL_RC_ACT", "NAV_DLL_ACT", "RTL_RETURN_ALT", "RTL_DESCEND_ALT",
+                 "GF_MAX_HOR_DIST"):
+        assert name in failure, failure
+    assert "--set-params" in failure
+    lines = _between(px4, f.marks["start"], f.marks["end"])
+    assert lines and not any(v["armed"] for s in lines for v in s["vehicles"])
+
+
+def test_game_target_captured_and_the_ring_holds_on_px4(px4):
+    f = _get(px4, "game")
+    rec = read_recording(f.recording)
+    assert rec.captured.any(), "not captured"
+    cap_wall = rec.wall[np.flatnonzero(rec.captured)[0]] * 1e-9
+    assert cap_wall < f.marks["cut"] - 3.0, "captured too late to see the ring"
+    # the ring from the recording (what the ground station flew on) ...
+    # (the median UAV's: PX4 0.03-0.06 m; the worst can be one the geofence held)
+    wobble = _wobble(rec, cap_wall + 2.0, f.marks["cut"], rec.captures)
+    assert np.median(list(wobble.values())) < 0.1 and max(wobble.values()) < 0.3, wobble
+    # ... and from SIH's truth: every capture UAV on the ring's radius, within what
+    # PX4's own estimate is off (SIH's GPS into EKF2: 0.3 m median, 0.7 m at worst per
+    # vehicle against the truth, measured on these flights; the ground station flies on
+    # the estimate, so the truth's ring is the estimate's ring plus two vehicles' errors)
+    r_l = float(np.nanmedian(rec.r_l[rec.captured]))
+    d = _ring(_between(px4, cap_wall + 2.0, f.marks["cut"]), [1, 2, 3, 4])
+    assert len(d) >= 4
+    assert np.all(np.abs(d.mean(axis=0) - r_l) < EKF_ERROR), (d.mean(axis=0), r_l)
+    assert np.all(np.abs(d - r_l) < RING_ON_TRUTH), (d, r_l)
+
+
+def test_a_cut_link_px4_lands_that_vehicle_the_rest_keep_the_ring(px4):
+    f = _get(px4, "game")
+    after = _between(px4, f.marks["cut"], f.marks["landed"])
+    c1 = [s["vehicles"][0] for s in after]
+    left = [s["wall"] - f.marks["cut"] for s, v in zip(after, c1, strict=True)
+            if v["mode"] != "OFFBOARD"]
+    assert left and left[0] < 5.0, "PX4 kept c1 in Offboard without setpoints"
+    assert not c1[-1]["armed"] and c1[-1]["position_enu"][2] < 0.1, c1[-1]
+    # PX4 flies its last setpoint for COM_OF_LOSS_T (1 s), then lands: it may carry on a
+    # climb it was in (0.36 m seen), never Return's climb to RTL_RETURN_ALT
+    z_cut = c1[0]["position_enu"][2]
+    assert max(v["position_enu"][2] for v in c1) < z_cut + 1.0, "c1 climbed on its failsafe"
+    # the other three: in Offboard, armed, on a ring around the target
+    rec = read_recording(f.recording)
+    r_l = float(np.nanmedian(rec.r_l[rec.captured]))
+    late = _between(px4, f.marks["c1_left"] + 3.0, f.marks["late"])
+    assert all(v["armed"] and v["mode"] == "OFFBOARD" for s in late for v in s["vehicles"][1:])
+    assert len(late) >= 4
+    d = _ring(late, [2, 3, 4])
+    assert np.all(np.abs(d - r_l) < RING_ON_TRUTH), (d, r_l)
+    out = {o["name"]: o for o in f.summary["outcomes"]}
+    # named: silent, left to PX4 (and, once its link is back, seen landed)
+    assert "link silent" in out["c1"]["what"], out["c1"]
+    assert out["c1"]["state"] in ("left to failsafe", "landed"), out["c1"]
+    assert "c1 left the mission" in "\n".join(f.summary["events"])
+
+
+def test_a_vehicle_seen_late_is_held_out_of_the_ring_and_rejoins(px4):
+    f = _get(px4, "game")
+    ev = "\n".join(f.summary["events"])
+    assert "c2: telemetry" in ev and "held at zero velocity" in ev, ev[-3000:]
+    assert "c2: telemetry fresh again" in ev
+    assert f.summary["blind_holds"] >= 1 and f.summary["blind_vehicle_ticks"] > 0
+    # PX4 flew on in Offboard, holding where the ground station stopped it
+    held = _between(px4, f.marks["late"], f.marks["sigterm"])
+    assert all(s["vehicles"][1]["armed"] and s["vehicles"][1]["mode"] == "OFFBOARD"
+               and s["vehicles"][1]["position_enu"][2] > 1.0 for s in held)
+
+
+def test_sigterm_lands_every_vehicle(px4):
+    f = _get(px4, "game")
+    assert f.rc in (0, 3), f.stderr[-2000:]  # 3: c1 was left to its failsafe
+    assert "SIGTERM: landing all" in "\n".join(f.summary["events"])
+    out = {o["name"]: o for o in f.summary["outcomes"]}
+    assert all(out[n]["state"] == "landed" for n in ("c2", "c3", "c4", "target")), out
+    assert_safe_ending(_between(px4, f.marks["sigterm"], f.marks["landed"]), px4["config"])
+    assert "Traceback" not in f.stderr
+    rec = read_recording(f.recording)
+    assert not rec.truncated
+    # each vehicle's own log of the flight, from the folder the harness configured
+    logs = f.summary["ulogs"]
+    assert sorted(logs) == ["c1", "c2", "c3", "c4", "target"], logs
+    assert all(paths and all(Path(x).is_file() for x in paths) for paths in logs.values())
+
+
+def test_second_flight_flee_captured_then_killed_every_px4_lands_by_itself(px4):
+    f = _get(px4, "flee")
+    assert f.rc == -signal.SIGKILL and f.summary is None
+    # the second flight armed and flew every instance again
+    flown = _between(px4, f.marks["start"], f.marks["kill"])
+    assert any(all(v["armed"] and v["position_enu"][2] > 1.0 for v in s["vehicles"])
+               for s in flown)
+    # the recorder's process finished the file the kill did not reach
+    rec = read_recording(f.recording)
+    assert not rec.truncated and rec.captured.any(), "the fleeing target was not captured"
+    assert rec.config["mission"]["target"]["strategy"] == "flee"
+    # PX4's failsafes alone: every vehicle down, disarmed, never above the fence top
+    assert px4["flee_landed"], px4["truth"][-1]
+    after = _between(px4, f.marks["kill"], f.marks["landed"])
+    top = px4["config"].geofence[1][2]
+    assert max(v["position_enu"][2] for s in after for v in s["vehicles"]) <= top
+    assert_safe_ending(after, px4["config"])
+
+
+def test_the_harness_stops_every_instance_on_sigterm(px4):
+    assert px4["stop_rc"] == 0
+    text = px4["swarm"].log.read_text()
+    assert "all instances stopped" in text
+    ulogs = json.loads(text.split("ULogs: ", 1)[1].splitlines()[0])
+    assert sorted(ulogs) == [str(i) for i in range(1, N + 2)] and all(ulogs.values())
+
+
+# -- the stand-in held to PX4 -----------------------------------------------------------
+
+def _standin(tmp: Path) -> Path:
+    """Flight 2's scenario up to the cut (RING_S s of mission), on our simulated
+    vehicles; its recording."""
+    cfg, rec = tmp / "swarm.toml", tmp / "game.mcap"
+    sitl = subprocess.Popen([*SWARMCAP, "sitl", "--vehicles", str(N + 1), "--base-port",
+                             str(free_base_port(N + 1)), "--config-out", str(cfg)],
+                            stdout=(tmp / "sitl.log").open("w"), stderr=subprocess.STDOUT,
+                            cwd=tmp)
+    try:
+        assert wait_for(cfg.exists, 60), (tmp / "sitl.log").read_text()
+        p = subprocess.run([*SWARMCAP, "fly", str(cfg), "--set-params", "--headless",
+                            "--json", "--duration", f"{RING_S:g}", "--record", str(rec)],
+                           capture_output=True, text=True, timeout=180, cwd=tmp)
+        assert p.returncode == 0, p.stderr[-2000:]
+    finally:
+        sitl.send_signal(signal.SIGINT)
+        sitl.wait(30)
+    return rec
+
+
+FIT = ["c3", "c4"]  # c1 was cut, c2 made late: their commands did not arrive as sent
+
+
+def test_the_simulated_vehicles_fly_the_scenario_as_px4_does(px4):
+    f = _get(px4, "game")
+    if "standin" not in px4:
+        raise AssertionError(f"the stand-in's flight: {px4.get('standin_error')!r}")
+    standin = px4["standin"]
+    on_px4 = flight_figures(f.recording, until=f.marks["cut"], fit_vehicles=FIT)
+    on_sim = flight_figures(standin, fit_vehicles=FIT)
+    print(json.dumps({"px4": on_px4, "sim": on_sim}))
+    report = compare(on_px4, on_sim, sitl_tolerances())
+    bad = [r for r in report if not r["ok"]]
+    assert not bad, "\n".join(f"{r['figure']}: PX4 {r['px4']:.3g}, simulated {r['sim']:.3g}, "
+                              f"allowed {r['allowed']}" for r in bad)
