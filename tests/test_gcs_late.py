@@ -21,6 +21,14 @@ from mission.step import MAX_LATE, blind_age
 from sitl.swarm import SimSwarm
 
 
+async def _fly_until(flight, pred, tries: int = 100) -> None:
+    """Fly on 0.2 s at a time until `pred()` (or `tries` times): the round trip shows a
+    late link within a few pings (1 Hz)."""
+    for _ in range(tries):
+        await flight.fly(0.2)
+        if pred():
+            return
+
 def test_the_bound_follows_the_separation_reserve():
     kp = MissionParams().kernel()
     # 0.02 s nominal + sqrt((0.55 - 0.30) m / 4.5 m/s^2)
@@ -45,10 +53,7 @@ def test_a_vehicle_seen_late_is_held_out_of_the_ring_and_rejoins_when_fresh():
             c2 = swarm.vehicle(links["c2"].cfg.system_id)
             swarm.call(lambda: c2.set_faults(latency=0.2))
             since = len(watch.records)
-            for _ in range(100):  # the round trip shows it within a few pings (1 Hz)
-                await flight.fly(0.2)
-                if "c2" in flight.control.blind:
-                    break
+            await _fly_until(flight, lambda: "c2" in flight.control.blind)
             assert "c2" in flight.control.blind, watch.last.vehicles[1]
             await flight.fly(4.0)
             held = [r for r in watch.records[since:] if not r.active[1]]
@@ -60,10 +65,7 @@ def test_a_vehicle_seen_late_is_held_out_of_the_ring_and_rejoins_when_fresh():
             assert any("c2: telemetry" in t and "held at zero velocity" in t
                        for t in watch.texts())
             swarm.call(lambda: c2.set_faults(latency=0.0))
-            for _ in range(100):
-                await flight.fly(0.2)
-                if "c2" not in flight.control.blind:
-                    break
+            await _fly_until(flight, lambda: "c2" not in flight.control.blind)
             await flight.fly(2.0)
             assert watch.last.active.all()
             assert any("c2: telemetry fresh again" in t for t in watch.texts())
@@ -90,10 +92,7 @@ def test_a_target_seen_late_stops_the_chase_and_is_held_not_landed():
             await flight.fly(4.0)
             target = swarm.vehicle(links["target"].cfg.system_id)
             swarm.call(lambda: target.set_faults(latency=0.25))
-            for _ in range(100):
-                await flight.fly(0.2)
-                if "target" in flight.control.blind:
-                    break
+            await _fly_until(flight, lambda: "target" in flight.control.blind)
             assert "target" in flight.control.blind
             await flight.fly(2.0)
             r = watch.last
@@ -104,10 +103,7 @@ def test_a_target_seen_late_stops_the_chase_and_is_held_not_landed():
             assert any("the capture UAVs hover until it is fresh, the target is held" in t
                        for t in watch.texts())
             swarm.call(lambda: target.set_faults(latency=0.0))
-            for _ in range(100):
-                await flight.fly(0.2)
-                if "target" not in flight.control.blind:
-                    break
+            await _fly_until(flight, lambda: "target" not in flight.control.blind)
             await flight.fly(1.0)
             assert watch.last.target_known
             assert np.isfinite(watch.last.target_command).all()

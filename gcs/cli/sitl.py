@@ -134,23 +134,31 @@ def _specs(args: argparse.Namespace):
     return out
 
 
-def read_faults(swarm, lines, log=print) -> None:
-    """Apply a fault `SYSID:KIND` per line of `lines` at once (until they end)."""
-    from sitl.faults import parse_fault
-
+def fault_lines(lines, apply, log=print) -> None:
+    """Each non-empty line of `lines` (until they end) given to `apply`, which returns what
+    to log; a ValueError or KeyError it raises is logged as refused."""
     for line in lines:
         text = line.strip()
         if not text:
             continue
         try:
-            sid, kind, _ = parse_fault(text)
-            v = swarm.vehicle(sid)
+            log(apply(text), flush=True)
         except (ValueError, KeyError) as e:
-            log(f"fault refused: {e}")
-            continue
+            log(f"fault refused: {e}", flush=True)
+
+
+def read_faults(swarm, lines, log=print) -> None:
+    """Apply a fault `SYSID:KIND` per line of `lines` at once (until they end)."""
+    from sitl.faults import parse_fault
+
+    def apply(text: str) -> str:
+        sid, kind, _ = parse_fault(text)
+        v = swarm.vehicle(sid)
         now = swarm.elapsed()
-        swarm.call(lambda v=v, item=(kind, now): v.set_faults(at=v.faults.at + (item,)))
-        log(f"fault: vehicle {sid} {kind} from {now:.2f} s", flush=True)
+        swarm.call(lambda: v.set_faults(at=v.faults.at + ((kind, now),)))
+        return f"fault: vehicle {sid} {kind} from {now:.2f} s"
+
+    fault_lines(lines, apply, log)
 
 
 def write_states(swarm, f) -> None:
@@ -375,15 +383,10 @@ def _relay_faults(relay, lines, log=print) -> None:
 
     from sitl.relay import parse_link_fault
 
-    for line in lines:
-        text = line.strip()
-        if not text:
-            continue
-        try:
-            f = parse_link_fault(text)
-        except ValueError as e:
-            log(f"fault refused: {e}", flush=True)
-            continue
+    def apply(text: str) -> str:
+        f = parse_link_fault(text)
         now = relay.elapsed()
         relay.add(dataclasses.replace(f, start=now + f.start, end=now + f.end))
-        log(f"fault: vehicle {f.sysid} {f.kind} from {now + f.start:.2f} s", flush=True)
+        return f"fault: vehicle {f.sysid} {f.kind} from {now + f.start:.2f} s"
+
+    fault_lines(lines, apply, log)
