@@ -28,7 +28,7 @@ from mission.params import from_dict as mission_from_dict
 
 ROLES = ("capture", "target")
 TARGET_MODES = ("fly", "observe")
-MOCAP_SYSTEMS = ("vicon", "optitrack", "qualisys", "vrpn", "mock", "sim")
+MOCAP_SYSTEMS = ("vicon", "optitrack", "qualisys", "vrpn", "mock", "sim", "udp")
 MOCAP_AXES = ("zup", "yup")
 LOST_ACTIONS = ("hold", "land")
 MOCAP_MESSAGES = ("vision", "odometry")
@@ -149,8 +149,9 @@ class WorldConfig(Settings):
 class MocapConfig(Settings):
     """Motion capture: the source, the frame, the health limits and PX4's vision feed."""
 
-    system: str = setting(choices=MOCAP_SYSTEMS, doc="libmotioncapture's system, or sim")
-    host: str = setting("", doc="the mocap server (not for mock and sim)")
+    system: str = setting(choices=MOCAP_SYSTEMS,
+                          doc="libmotioncapture's system, sim, or udp (swarmcap px4 --indoor)")
+    host: str = setting("", doc="the mocap server; udp: HOST:PORT to listen on")
     axes: str = setting("zup", choices=MOCAP_AXES, doc="the mocap's up axis (OptiTrack: yup)")
     rate: float = setting(100.0, unit="Hz", ge=50.0, le=1000.0,
                           doc="poses forwarded to each vehicle")
@@ -170,6 +171,12 @@ class MocapConfig(Settings):
     latency: float = setting(0.0, unit="s", ge=0.0, le=0.5,
                              doc="the mocap's own latency (stamps, EKF2_EV_DELAY)")
     yaw: bool = setting(True, doc="PX4 fuses the mocap's yaw (EKF2_EV_CTRL bit 3)")
+    blind_disarm: float = setting(15.0, unit="s", ge=0.0, le=120.0,
+                                  doc="landing blind (its body lost) this long and PX4 still "
+                                      "armed: motors stopped (0: never)")
+    target_hold: float = setting(3.0, unit="s", ge=0.02, le=30.0,
+                                 doc="the target's body unseen this long: gone (a flown "
+                                     "target lands); until then the mission holds")
     target_q: float = setting(1.0, unit="m^2/s^3", ge=0.001, le=1000.0,
                               doc="the target filter's white acceleration")
     mock_bodies: str = setting("", doc="mock only: static bodies name(x,y,z,qw,qx,qy,qz);...")
@@ -177,9 +184,15 @@ class MocapConfig(Settings):
     def rules(self):
         real = self.system in ("vicon", "optitrack", "qualisys", "vrpn")
         yield "host", not real or bool(self.host), f"missing (the {self.system} server)"
+        if self.system == "udp":
+            _, sep, port = self.host.rpartition(":")
+            yield ("host", bool(sep) and port.isdigit() and 0 < int(port) < 65536,
+                   f"{self.host!r}: udp needs HOST:PORT to listen on, e.g. 127.0.0.1:17900")
         yield ("mock_bodies", self.system != "mock" or bool(self.mock_bodies),
                "missing (static bodies for the mock: name(x,y,z,qw,qx,qy,qz);...)")
         yield "lost", self.stale < self.lost, f"must be greater than mocap.stale ({self.stale})"
+        yield ("target_hold", self.target_hold >= self.lost,
+               f"must be at least mocap.lost ({self.lost})")
 
 
 @dataclass(frozen=True)

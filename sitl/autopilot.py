@@ -2,7 +2,8 @@
 
 The commander copies the PX4 behaviour the ground station has to live with: modes that
 cannot run are refused ("Switching to Offboard is currently not available" without a
-setpoint younger than COM_OF_LOSS_T; Return without a global position); arming is
+setpoint younger than COM_OF_LOSS_T; Hold and Return without a global position, which
+indoors needs SET_GPS_GLOBAL_ORIGIN); arming is
 refused when not ready, when the battery is critical, or when the intended mode cannot
 run. Failsafes select their actions by PX4's parameters (sitl.failsafe): losing the
 offboard setpoints while armed (COM_OBL_RC_ACT; its manual modes need RC, so NAV_RCL_ACT
@@ -74,6 +75,9 @@ INFO, WARNING, CRITICAL = (mav.MAV_SEVERITY_INFO, mav.MAV_SEVERITY_WARNING,
 TAKEOFF_CMD_UP = 0.2  # m/s: an upward command above this lifts a landed, armed vehicle
 # Modes PX4 never returns to after disarming (mode_req_prevent_arming, and Takeoff).
 PREVENTS_ARMING = (Mode.RTL, Mode.LAND, Mode.TAKEOFF)
+# PX4's modes that need a global position (failsafe_flags.mode_req_global_position on PX4
+# SITL, 2026-03: Mission, Hold, Return); indoors only once the origin is set
+GLOBAL_MODES = (Mode.HOLD, Mode.RTL, Mode.MISSION)
 LAND_DETECT_S = 0.35  # s resting on the ground, descending or still, before "landed"
 
 
@@ -114,6 +118,7 @@ class Autopilot:
         self.armed = False
         self.landed = True
         self.user_mode = Mode.HOLD
+        self.global_origin: tuple[float, float, float] | None = None
         self.after_disarm = Mode.HOLD  # the user mode PX4 returns to on disarming
         self.failsafe: Mode | str | None = None
         self.alt_bias = float(alt_bias)  # m: the height estimate's error (barometer)
@@ -157,6 +162,17 @@ class Autopilot:
     def vision_mode(self) -> bool:
         """Position from external vision (EKF2_GPS_CTRL 0, EKF2_EV_CTRL bit 1)."""
         return vision_mode(self.params)
+
+    @property
+    def global_ok(self) -> bool:
+        """A global position: from GPS, or, on vision, once SET_GPS_GLOBAL_ORIGIN has told
+        EKF2 where its origin is (PX4 has none otherwise, and refuses Hold and Return)."""
+        return not self.vision_mode or (self.global_origin is not None and self.position_ok)
+
+    def set_global_origin(self, lat: float, lon: float, alt: float) -> None:
+        """SET_GPS_GLOBAL_ORIGIN (deg, deg, m AMSL); PX4 takes it when it has no GPS."""
+        if self.vision_mode:
+            self.global_origin = (float(lat), float(lon), float(alt))
 
     @property
     def position_ok(self) -> bool:
@@ -248,7 +264,7 @@ class Autopilot:
             return False
         if mode is not Mode.LAND and not self.position_ok:  # Land can descend without
             return False
-        if mode is Mode.RTL and self.vision_mode:  # Return needs a global position
+        if mode in GLOBAL_MODES and not self.global_ok:
             return False
         if mode is Mode.OFFBOARD:
             return self.ready and self.offboard_available()
@@ -483,6 +499,9 @@ class Autopilot:
                     m.state[0, 5] = max(m.state[0, 5], 0.0)
             nav = self.nav_velocity  # PX4's land detector reads the estimate
             still = math.sqrt(nav @ nav) < 0.3 and self.cmd[2] <= TAKEOFF_CMD_UP
+            # ... and, on vision, needs it: landed blind (vision lost) PX4 stays armed on
+            # the floor until the poses are back (PX4 SITL, SIH: minutes, never disarmed)
+            still = still and self.position_ok
             self._ground_time = self._ground_time + dt if still else 0.0
             if self._ground_time >= LAND_DETECT_S:
                 self.landed = True

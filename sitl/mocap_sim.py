@@ -138,6 +138,10 @@ class SimMocap:
         if name not in self._vehicles and name not in self._static:
             raise KeyError(f"no rigid body {name!r}: have {sorted(self.body_names())}")
 
+    def body_of(self, sysid: int) -> str | None:
+        """The rigid body on the vehicle with system id `sysid`, or None."""
+        return next((n for n, v in self._vehicles.items() if v.system_id == sysid), None)
+
     def body_names(self) -> list[str]:
         return sorted(set(self._vehicles) | set(self._static))
 

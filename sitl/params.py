@@ -75,6 +75,12 @@ PARAMS: dict[str, tuple[int, float, float, float]] = {
     "EKF2_EVP_NOISE": (REAL32, 0.1, 0.01, 10.0),
     "EKF2_EVA_NOISE": (REAL32, 0.1, 0.05, 10.0),
     "EKF2_MAG_TYPE": (INT32, 0, 0, 6),
+    # A lab's (sitl.px4.indoor_params), accepted and not simulated: the simulated height
+    # has no barometer or range finder to be off, and there is no GPS driver to stop.
+    "EKF2_BARO_CTRL": (INT32, 1, 0, 1),
+    "EKF2_RNG_CTRL": (INT32, 1, 0, 2),
+    "SENS_EN_GPSSIM": (INT32, 1, 0, 1),
+    "SYS_HAS_GPS": (INT32, 1, 0, 1),
 }
 
 

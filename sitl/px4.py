@@ -19,10 +19,13 @@ Ctrl-C or after `--duration`.
 
 from __future__ import annotations
 
+import collections
+import math
 import os
 import shutil
 import signal
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -49,17 +52,46 @@ def px4_build(px4_dir: str | None) -> Path:
     return build
 
 
+def indoor_params(ev_delay_ms: float = 0.0) -> dict[str, float]:
+    """A motion-capture lab's PX4, set at boot (some are read only then): no GPS (SIH's
+    GPS driver not started, none expected), EKF2 on external vision for horizontal
+    position, height (its reference) and yaw, EKF2_EV_DELAY the mocap's latency, and a
+    mocap's noise as the lower bound of the poses' variance (PX4's 0.1 m default is a
+    camera's)."""
+    return {"SENS_EN_GPSSIM": 0, "SYS_HAS_GPS": 0, "EKF2_GPS_CTRL": 0,
+            "EKF2_EV_CTRL": 11, "EKF2_HGT_REF": 3, "EKF2_EV_DELAY": round(ev_delay_ms, 1),
+            "EKF2_EVP_NOISE": EVP_NOISE, "EKF2_EVA_NOISE": EVA_NOISE,
+            "EKF2_BARO_CTRL": 0, "EKF2_RNG_CTRL": 0}
+
+
+EVP_NOISE = 0.02  # m, EKF2's lower bound on a vision position's std
+EVA_NOISE = 0.05  # rad, the same for its angles
+INDOOR_MARK = "indoor"  # in an instance folder whose parameters are a lab's
+
+
 def start_instances(build: Path, n: int, work: Path, fresh: bool = False,
-                    speed_factor: float | None = None) -> list[subprocess.Popen]:
-    """Start n instances, each in work/instance_i; returns their processes."""
+                    speed_factor: float | None = None,
+                    params: dict[str, float] | None = None) -> list[subprocess.Popen]:
+    """Start n instances, each in work/instance_i, with `params` set at boot (PX4's
+    PX4_PARAM_<NAME> variables; indoor_params() makes them a lab's); returns their
+    processes. An instance that was indoor and is now not (or the other way) starts from
+    its airframe's parameters again, as with `fresh` (its logs are kept)."""
     procs = []
+    indoor = bool(params) and params.get("EKF2_EV_CTRL", 0) != 0
     for i in range(n):
         folder = work / f"instance_{i}"
         if fresh and folder.exists():
             shutil.rmtree(folder)
         folder.mkdir(parents=True, exist_ok=True)
+        if (folder / INDOOR_MARK).exists() != indoor:
+            for f in ("parameters.bson", "parameters_backup.bson"):
+                (folder / f).unlink(missing_ok=True)
+            (folder / INDOOR_MARK).unlink(missing_ok=True)
+            if indoor:
+                (folder / INDOOR_MARK).write_text("parameters set by swarmcap px4 --indoor\n")
         env = {**os.environ, "PX4_SYS_AUTOSTART": AIRFRAME, "PX4_SIM_MODEL": "sihsim_quadx",
-               "PX4_SIMULATOR": "sihsim"}
+               "PX4_SIMULATOR": "sihsim",
+               **{f"PX4_PARAM_{k}": f"{v:g}" for k, v in (params or {}).items()}}
         if speed_factor:
             env["PX4_SIM_SPEED_FACTOR"] = f"{speed_factor:g}"
         log = open(folder / "px4.log", "ab")  # noqa: SIM115 (lives as long as the process)
@@ -74,17 +106,18 @@ def start_instances(build: Path, n: int, work: Path, fresh: bool = False,
 
 
 DISPLAY_BASE_PORT = 19410  # SIH's display link of instance i sends to 19410 + i
+HISTORY = 64  # states kept per instance (0.3 s at 200 Hz: a mocap's latency)
 READY_LINE = "Startup script returned successfully"
 START_MARK = "--- swarmcap px4: instance started"
 
 
 def quiet_links(build: Path, work: Path, n: int, keep_qgc: bool = False,
-                timeout: float = 30.0) -> list[str]:
+                timeout: float = 30.0, truth_rate: float = 25.0) -> list[str]:
     """Stop the MAVLink links of each instance that nobody here listens to: the camera
     and gimbal links, the QGroundControl link (18570 + i, which streams ~360 messages a
     second to 14550) unless `keep_qgc`, and SIH's 200 Hz HIL_ACTUATOR_CONTROLS on its
-    display link (its HIL_STATE_QUATERNION stays, with a HEARTBEAT added: armed and mode,
-    for --states, gcs.cli.sitl). Measured here: each
+    display link (its HIL_STATE_QUATERNION stays, at `truth_rate` Hz, with a HEARTBEAT
+    added: armed and mode, for --states and the mocap, gcs.cli.px4). Measured here: each
     instance takes about 2 % of a core less. Returns the instances it could not reach
     (not started within `timeout`)."""
     client = build / "bin" / "px4-mavlink"
@@ -100,7 +133,9 @@ def quiet_links(build: Path, work: Path, n: int, keep_qgc: bool = False,
         commands = [["stop", "-u", str(14280 + i)], ["stop", "-u", str(13030 + i)],
                     ["stream", "-u", str(19450 + i), "-s", "HIL_ACTUATOR_CONTROLS",
                      "-r", "0"],
-                    ["stream", "-u", str(19450 + i), "-s", "HEARTBEAT", "-r", "2"]]
+                    ["stream", "-u", str(19450 + i), "-s", "HEARTBEAT", "-r", "2"],
+                    ["stream", "-u", str(19450 + i), "-s", "HIL_STATE_QUATERNION", "-r",
+                     f"{truth_rate:g}"]]
         if not keep_qgc:
             commands.append(["stop", "-u", str(18570 + i)])
         for c in commands:
@@ -161,14 +196,33 @@ class Truth:
             m.robust_parsing = True
         self._origin: list = [None] * n
         self.position = [np.full(3, np.nan) for _ in range(n)]
+        self.attitude = [np.array([1.0, 0.0, 0.0, 0.0]) for _ in range(n)]  # body FLU in ENU
+        self.received = [-math.inf] * n  # time.monotonic() of the last state
+        self.history: list[collections.deque] = [collections.deque(maxlen=HISTORY)
+                                                 for _ in range(n)]
         self.armed = [False] * n
         self.mode = ["UNKNOWN"] * n
+        self.lock = threading.Lock()  # poll() from the mocap's thread and the states' loop
 
     def poll(self) -> None:
         """Read what has arrived (non-blocking)."""
-        from mission.frames import GeoRef
+        with self.lock:
+            self._poll()
+
+    def at(self, i: int, t: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """Instance i's (world ENU position, body-FLU-in-ENU quaternion) as last received
+        at or before monotonic time t, or None."""
+        with self.lock:
+            for when, pos, q in reversed(self.history[i]):
+                if when <= t:
+                    return pos, q
+        return None
+
+    def _poll(self) -> None:
+        from mission.frames import GeoRef, quat_ned_frd_to_enu_flu
         from sitl.modes import Mode
 
+        now = time.monotonic()
         for i, s in enumerate(self._socks):
             while True:
                 try:
@@ -183,6 +237,9 @@ class Truth:
                             self._origin[i] = GeoRef(lat, lon, alt)
                         self.position[i] = self.spawns[i] + self._origin[i].to_enu(lat, lon,
                                                                                   alt)
+                        self.attitude[i] = quat_ned_frd_to_enu_flu(msg.attitude_quaternion)
+                        self.received[i] = now
+                        self.history[i].append((now, self.position[i], self.attitude[i]))
                     elif kind == "HEARTBEAT" and msg.autopilot != 0:
                         self.armed[i] = bool(msg.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
                         try:

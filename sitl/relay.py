@@ -52,9 +52,9 @@ class LinkFault:
         return self.start <= t < self.end
 
 
-def parse_link_fault(text: str) -> LinkFault:
-    """`SYSID:KIND[=VALUE][@T | @T1-T2]`, e.g. `2:cut@10-25`, `3:latency=0.3@5`;
-    ValueError saying what is wrong."""
+def parse_link_fault(text: str, kinds: tuple[str, ...] = KINDS) -> LinkFault:
+    """`SYSID:KIND[=VALUE][@T | @T1-T2]`, e.g. `2:cut@10-25`, `3:latency=0.3@5`, KIND one
+    of `kinds`; ValueError saying what is wrong."""
     head, _, when = text.partition("@")
     sysid, sep, kind = head.partition(":")
     kind, eq, value = kind.partition("=")
@@ -68,8 +68,8 @@ def parse_link_fault(text: str) -> LinkFault:
     except ValueError:
         raise ValueError(f"--fault {text!r}: expected SYSID:KIND[=VALUE]@T[-T2], "
                          f"{example}") from None
-    if not sep or kind not in KINDS:
-        raise ValueError(f"--fault {text!r}: KIND must be one of {', '.join(KINDS)}")
+    if not sep or kind not in kinds:
+        raise ValueError(f"--fault {text!r}: KIND must be one of {', '.join(kinds)}")
     if kind in ("loss", "latency") and not eq:
         raise ValueError(f"--fault {text!r}: {kind} needs a value ({kind}=...)")
     if kind == "loss" and not 0.0 <= v <= 1.0:

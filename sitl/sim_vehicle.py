@@ -401,6 +401,9 @@ class SimVehicle:
             self.autopilot.vision_sample(None, (msg.x, msg.y, msg.z), yaw)
         elif kind == "ODOMETRY":
             self._odometry(msg)
+        elif kind == "SET_GPS_GLOBAL_ORIGIN":
+            self.autopilot.set_global_origin(msg.latitude * 1e-7, msg.longitude * 1e-7,
+                                             msg.altitude * 1e-3)
         elif kind == "TIMESYNC":
             if msg.tc1 == 0 and self.answers_timesync:
                 self.send([self.mav.timesync_encode(max(1, int(self.autopilot.t * 1e9)),

@@ -7,13 +7,18 @@ Imported by tests/test_sitl*.py (pytest puts tests/ on sys.path). Everything tal
 from __future__ import annotations
 
 import asyncio
+import json
 import os
+import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
@@ -255,3 +260,98 @@ def warm_up_numba() -> None:
                    np.zeros((2, 3)), np.ones(2, bool), waypoint_array(cfg.mission.target),
                    initial_state(tk), np.zeros(3))
     VehicleModel().step([1.0, 0.0, 0.0], 0.01)
+
+
+# -- real PX4 SITL (the PX4 tier) -------------------------------------------------------------
+
+SWARMCAP = [sys.executable, "-m", "gcs.cli"]
+
+
+def px4_dir() -> str | None:
+    """$PX4_DIR when it names a PX4 SITL build, else None (the PX4 tier is skipped)."""
+    from sitl.px4 import Px4NotFound, px4_build
+
+    try:
+        px4_build(os.environ.get("PX4_DIR"))
+    except Px4NotFound:
+        return None
+    return os.environ["PX4_DIR"]
+
+
+@dataclass
+class Flight:
+    rc: int | None
+    summary: dict | None
+    stderr: str
+    recording: Path
+    marks: dict[str, float] = field(default_factory=dict)  # wall s of what the test did
+
+
+class Swarm:
+    """`swarmcap px4` in a folder of its own: its configuration, its truth, its stdin."""
+
+    def __init__(self, tmp: Path, vehicles: int, extra: tuple[str, ...] = ()) -> None:
+        self.tmp = tmp
+        self.vehicles = vehicles
+        self.cfg = tmp / "swarm.toml"
+        self.states = tmp / "states.jsonl"
+        self.log = tmp / "px4.out"
+        self.proc = subprocess.Popen(
+            [*SWARMCAP, "px4", "--vehicles", str(vehicles), "--fresh", "--work",
+             str(tmp / "px4"), "--config-out", str(self.cfg), "--states", str(self.states),
+             "--faults-from-stdin", "--px4-dir", os.environ["PX4_DIR"], *extra],
+            stdin=subprocess.PIPE, stdout=self.log.open("w"), stderr=subprocess.STDOUT,
+            text=True, cwd=tmp)
+
+    def ready(self) -> bool:
+        return wait_for(lambda: "Ctrl-C stops" in self.log.read_text()
+                        or self.proc.poll() is not None, 120) and self.proc.poll() is None
+
+    def fault(self, text: str) -> None:
+        self.proc.stdin.write(text + "\n")
+        self.proc.stdin.flush()
+
+    def truth(self, since: float = 0.0, until: float = float("inf")) -> list[dict]:
+        return [s for s in read_states(self.states) if since <= s["wall"] <= until]
+
+    def stop(self) -> int | None:
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            return self.proc.wait(60)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            return None
+
+
+def fly_px4(swarm: Swarm, name: str, cfg: Path, args: list[str], during=None) -> Flight:
+    """`swarmcap fly cfg --headless --json` + args; `during(proc, marks)` acts mid-flight."""
+    out, err = swarm.tmp / f"{name}.json", swarm.tmp / f"{name}.err"
+    rec = swarm.tmp / f"{name}.mcap"
+    marks: dict[str, float] = {"start": time.time()}
+    with out.open("w") as fo, err.open("w") as fe:
+        p = subprocess.Popen([*SWARMCAP, "fly", str(cfg), "--headless", "--json", "--record",
+                              str(rec), *args], stdout=fo, stderr=fe,
+                             stdin=subprocess.DEVNULL, cwd=swarm.tmp)
+        try:
+            if during is not None:
+                during(p, marks)
+            rc = p.wait(timeout=240)
+        except BaseException:
+            p.kill()
+            p.wait()
+            raise
+    marks["end"] = time.time()
+    text = out.read_text()
+    try:
+        summary = json.loads(text) if text.strip() else None
+    except json.JSONDecodeError:
+        summary = None
+    return Flight(rc, summary, err.read_text(), rec, marks)
+
+
+def px4_up(swarm: Swarm, p: subprocess.Popen, marks: dict) -> None:
+    """Until every vehicle is airborne in Offboard (the mission's start), marked "up"."""
+    ok = wait_for(lambda: all_airborne(swarm.states, swarm.vehicles) or p.poll() is not None,
+                  90)
+    assert ok and p.poll() is None, "the vehicles did not get airborne in Offboard"
+    marks["up"] = time.time()

@@ -103,6 +103,7 @@ async def _adversary(port: int, sysid: int, ready: asyncio.Event, stop: asyncio.
 
 def test_capture_of_an_observed_target_on_vision_and_a_lost_body_landed():
     cfg, specs, adv_port = _observed_layout(3)
+    cfg = dataclasses.replace(cfg, mocap=dataclasses.replace(cfg.mocap, blind_disarm=4.0))
     tgt_id = specs[-1].sysid
 
     async def go(swarm, mc):
@@ -164,8 +165,10 @@ def test_capture_of_an_observed_target_on_vision_and_a_lost_body_landed():
             assert w.last.active.all()
             c2 = swarm.vehicle(links["c2"].cfg.system_id)
             assert np.linalg.norm(links["c2"].position - c2.truth().position) < 0.3
-            # 3. c1's body occluded for 3 s: lost after 0.5 s, landed, out of the mission.
-            mc.occlude("c1", 3.0)
+            # 3. c1's body lost for good: lost after 0.5 s, landed, out of the mission; on
+            # the floor PX4 stays armed without a position (as SIH's PX4): after
+            # mocap.blind_disarm its motors are stopped.
+            mc.occlude("c1", 600.0)
             await flight.fly(4.0)
             texts = w.texts()
             assert any("mocap: c1 stale" in t for t in texts), texts
@@ -178,6 +181,14 @@ def test_capture_of_an_observed_target_on_vision_and_a_lost_body_landed():
             assert links["c1"].flight_mode == FlightMode.LAND, {
                 n: v.flight_mode_name() for n, v in links.items()}
             assert w.last.active[1:].all()
+            c1 = swarm.vehicle(links["c1"].cfg.system_id)
+            for _ in range(10):
+                if not links["c1"].armed:
+                    break
+                await flight.fly(1.0)
+            assert not links["c1"].armed and c1.truth().position[2] < 0.1
+            assert any(t.startswith("mocap: c1 landed blind and PX4 is still armed")
+                       for t in w.texts()), w.texts()[-10:]
             # 4. Land all: every vehicle we fly ends on the ground, disarmed.
             await flight.land_all()
             await flight.safe_ending()

@@ -138,8 +138,13 @@ def test_missing_body_unseen_then_stale_then_lost():
 class FakeLink:
     """What the flight commands of a vehicle, recorded (no MAVSDK)."""
 
+    armed = True
+
     def __init__(self, name, calls) -> None:
         self.name, self.calls = name, calls
+
+    def flight_mode_name(self) -> str:
+        return "LAND" if f"{self.name} land" in self.calls else "OFFBOARD"
 
     def send_velocity(self, v) -> None:
         self.calls.append(f"{self.name} zero" if not np.any(v) else f"{self.name} move")
@@ -320,3 +325,27 @@ def test_sources_and_config():
     with pytest.raises(ConfigError, match=r"vehicle\[1\].body = 'cf1': duplicate"):
         from_dict({"vehicle": [base["vehicle"][0], base["vehicle"][1] | {"body": "cf1"}],
                    "mocap": {"system": "sim"}})
+
+
+def test_preflight_names_a_px4_that_does_not_fuse_its_poses():
+    """Poses sent to three vehicles: one's PX4 estimate sits where its body is (fused), one
+    has no local position, one's estimate is 0.8 m off (a frame or axes mistake): the two
+    are named, with PX4's own complaint."""
+    mocap = MocapConfig(system="mock", mock_bodies="x")
+    f = MocapFusion(mocap, None, {"a": "a", "b": "b", "c": "c"})
+    for n in "abc":
+        f.attach(n, Sink(), lambda: np.zeros(3))
+    for k in range(5):
+        f.process(1.0 + 0.01 * k, {n: body(n, (1.0, 2.0, 0.0), (1, 0, 0, 0)) for n in "abc"})
+
+    def link(local_ok, pos, said=()):
+        return SimpleNamespace(local_ok=local_ok, position=np.array(pos, float),
+                               reasons=lambda least="WARNING": list(said))
+
+    links = {"a": link(True, (1.02, 2.0, 0.01)),
+             "b": link(False, (np.nan,) * 3, ["Preflight Fail: heading estimate not stable"]),
+             "c": link(True, (1.0, 1.2, 0.0))}
+    problems = dict(asyncio.run(f.check_fused(links, ["a", "b", "c"], wait=0.3)))
+    assert set(problems) == {"b", "c"}, problems
+    assert "no local position" in problems["b"] and "heading estimate not stable" in problems["b"]
+    assert "0.80 m from its mocap pose" in problems["c"] and "mocap.axes" in problems["c"]

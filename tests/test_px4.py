@@ -27,22 +27,24 @@ module runs its flights one at a time.
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest_sitl import (
-    all_airborne,
+    SWARMCAP,
+    Flight,
+    Swarm,
     all_on_ground,
     assert_safe_ending,
+    fly_px4,
     free_base_port,
+    px4_dir,
+    px4_up,
     read_states,
     wait_for,
     warm_up_numba,
@@ -51,20 +53,8 @@ from conftest_sitl import (
 from gcs.analysis.standin import compare, flight_figures, sitl_tolerances
 from gcs.config import load_config
 from gcs.log.reader import read_recording
-from sitl.px4 import Px4NotFound, px4_build
 
-SWARMCAP = [sys.executable, "-m", "gcs.cli"]
-
-
-def _build() -> str | None:
-    try:
-        px4_build(os.environ.get("PX4_DIR"))
-    except Px4NotFound:
-        return None
-    return os.environ["PX4_DIR"]
-
-
-PX4_DIR = _build()
+PX4_DIR = px4_dir()
 pytestmark = pytest.mark.skipif(PX4_DIR is None, reason="no PX4 SITL build: set PX4_DIR "
                                 "to one (make px4_sitl_default) to fly the PX4 tier")
 
@@ -74,85 +64,9 @@ EKF_ERROR = 0.5  # m, a UAV's mean distance to the target on the truth against t
 RING_ON_TRUTH = 1.0  # m, any one truth sample against the ring's radius (0.56 m seen)
 
 
-@dataclass
-class Flight:
-    rc: int | None
-    summary: dict | None
-    stderr: str
-    recording: Path
-    marks: dict[str, float] = field(default_factory=dict)  # wall s of what the test did
-
-
-class Swarm:
-    """`swarmcap px4` in a folder of its own: its configuration, its truth, its stdin."""
-
-    def __init__(self, tmp: Path) -> None:
-        self.tmp = tmp
-        self.cfg = tmp / "swarm.toml"
-        self.states = tmp / "states.jsonl"
-        self.log = tmp / "px4.out"
-        self.proc = subprocess.Popen(
-            [*SWARMCAP, "px4", "--vehicles", str(N + 1), "--fresh", "--work", str(tmp / "px4"),
-             "--config-out", str(self.cfg), "--states", str(self.states), "--faults-from-stdin",
-             "--px4-dir", PX4_DIR], stdin=subprocess.PIPE, stdout=self.log.open("w"),
-            stderr=subprocess.STDOUT, text=True, cwd=tmp)
-
-    def ready(self) -> bool:
-        return wait_for(lambda: "Ctrl-C stops" in self.log.read_text()
-                        or self.proc.poll() is not None, 120) and self.proc.poll() is None
-
-    def fault(self, text: str) -> None:
-        self.proc.stdin.write(text + "\n")
-        self.proc.stdin.flush()
-
-    def truth(self, since: float = 0.0, until: float = float("inf")) -> list[dict]:
-        return [s for s in read_states(self.states) if since <= s["wall"] <= until]
-
-    def stop(self) -> int | None:
-        self.proc.send_signal(signal.SIGTERM)
-        try:
-            return self.proc.wait(60)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            return None
-
-
-def _fly(swarm: Swarm, name: str, cfg: Path, args: list[str], during=None) -> Flight:
-    """`swarmcap fly cfg --headless --json` + args; `during(proc, marks)` acts mid-flight."""
-    out, err = swarm.tmp / f"{name}.json", swarm.tmp / f"{name}.err"
-    rec = swarm.tmp / f"{name}.mcap"
-    marks: dict[str, float] = {"start": time.time()}
-    with out.open("w") as fo, err.open("w") as fe:
-        p = subprocess.Popen([*SWARMCAP, "fly", str(cfg), "--headless", "--json", "--record",
-                              str(rec), *args], stdout=fo, stderr=fe,
-                             stdin=subprocess.DEVNULL, cwd=swarm.tmp)
-        try:
-            if during is not None:
-                during(p, marks)
-            rc = p.wait(timeout=240)
-        except BaseException:
-            p.kill()
-            p.wait()
-            raise
-    marks["end"] = time.time()
-    text = out.read_text()
-    try:
-        summary = json.loads(text) if text.strip() else None
-    except json.JSONDecodeError:
-        summary = None
-    return Flight(rc, summary, err.read_text(), rec, marks)
-
-
-def _up(swarm: Swarm, p: subprocess.Popen, marks: dict) -> None:
-    """Until every vehicle is airborne in Offboard (the mission's start), marked "up"."""
-    ok = wait_for(lambda: all_airborne(swarm.states, N + 1) or p.poll() is not None, 90)
-    assert ok and p.poll() is None, "the vehicles did not get airborne in Offboard"
-    marks["up"] = time.time()
-
-
 def _game_cut_sigterm(swarm: Swarm):
     def during(p, marks):
-        _up(swarm, p, marks)
+        px4_up(swarm, p, marks)
         time.sleep(RING_S)
         marks["cut"] = time.time()
         swarm.fault("1:cut@0-20")
@@ -172,7 +86,7 @@ def _game_cut_sigterm(swarm: Swarm):
 
 def _flee_kill(swarm: Swarm):
     def during(p, marks):
-        _up(swarm, p, marks)
+        px4_up(swarm, p, marks)
         time.sleep(RING_S - 2.0)  # captured 4-6 s after the start
         marks["kill"] = time.time()
         p.kill()
@@ -187,19 +101,19 @@ def _vehicle(lines: list[dict], sysid: int, pred) -> bool:
 def px4(tmp_path_factory):
     warm_up_numba()
     tmp = tmp_path_factory.mktemp("px4")
-    swarm = Swarm(tmp)
+    swarm = Swarm(tmp, N + 1)
     out: dict = {"swarm": swarm}
     pool, standin = ThreadPoolExecutor(1), None
     try:
         assert swarm.ready(), swarm.log.read_text()[-3000:]
-        out["refused"] = _fly(swarm, "refused", swarm.cfg, ["--duration", "5"])
-        out["game"] = _fly(swarm, "game", swarm.cfg, ["--set-params", "--duration", "120"],
+        out["refused"] = fly_px4(swarm, "refused", swarm.cfg, ["--duration", "5"])
+        out["game"] = fly_px4(swarm, "game", swarm.cfg, ["--set-params", "--duration", "120"],
                            _game_cut_sigterm(swarm))
         wait_for(lambda: all_on_ground(swarm.states), 40)
         out["game"].marks["landed"] = time.time()
         flee = tmp / "flee.toml"
         flee.write_text(swarm.cfg.read_text() + '\n[mission.target]\nstrategy = "flee"\n')
-        out["flee"] = _fly(swarm, "flee", flee, ["--set-params", "--duration", "120"],
+        out["flee"] = fly_px4(swarm, "flee", flee, ["--set-params", "--duration", "120"],
                            _flee_kill(swarm))
         # while PX4's failsafes land the swarm on their own: the stand-in's flight
         standin = pool.submit(_standin, tmp_path_factory.mktemp("standin"))

@@ -19,7 +19,9 @@ FAKE_PX4 = """#!{python}
 import json, os, signal, sys, time
 keys = ("PX4_SYS_AUTOSTART", "PX4_SIM_MODEL", "PX4_SIMULATOR", "PX4_SIM_SPEED_FACTOR")
 json.dump({{"argv": sys.argv[1:], "cwd": os.getcwd(),
-           "env": {{k: os.environ.get(k) for k in keys}}}}, open("started.json", "w"))
+           "env": {{k: os.environ.get(k) for k in keys}},
+           "params": {{k[10:]: v for k, v in os.environ.items() if k.startswith("PX4_PARAM_")}}}},
+          open("started.json", "w"))
 signal.signal(signal.SIGINT, lambda *_: (open("stopped", "w").write("SIGINT"), sys.exit(0)))
 print("Startup script returned successfully", flush=True)  # PX4's ready line
 while True:
@@ -90,3 +92,36 @@ def test_missing_px4_says_what_to_do(tmp_path, capsys):
     assert p.returncode == 2 and "PX4_DIR is not set" in p.stderr and "swarmcap sitl" in p.stderr
     assert main(["px4", "--px4-dir", str(tmp_path / "nope")]) == 2
     assert "make px4_sitl_default" in capsys.readouterr().err
+
+
+def test_indoor_instances_get_a_labs_parameters_and_the_configuration_its_mocap(tmp_path,
+                                                                             capsys):
+    px4_dir, work, cfg_path = _fake_build(tmp_path), tmp_path / "w", tmp_path / "lab.toml"
+    rc = main(["px4", "--vehicles", "3", "--px4-dir", str(px4_dir), "--work", str(work),
+               "--config-out", str(cfg_path), "--duration", "1", "--indoor",
+               "--mocap-latency", "0.03", "--mocap-axes", "yup", "--mocap-rate", "200"])
+    assert rc == 0 and "indoor: mocap at 200 Hz" in capsys.readouterr().out
+    params = json.loads((work / "instance_2" / "started.json").read_text())["params"]
+    assert params["SENS_EN_GPSSIM"] == "0" and params["EKF2_GPS_CTRL"] == "0"
+    assert params["EKF2_EV_CTRL"] == "11" and params["EKF2_HGT_REF"] == "3"
+    assert params["EKF2_EV_DELAY"] == "30" and params["EKF2_BARO_CTRL"] == "0"
+    m = load_config(cfg_path).mocap
+    assert (m.system, m.host, m.axes, m.rate, m.latency) == ("udp", "127.0.0.1:17900", "yup",
+                                                             200.0, 0.03)
+    # EKF2_EV_DELAY left at 0 while the mocap is late: the configuration declares 0
+    assert main(["px4", "--vehicles", "3", "--px4-dir", str(px4_dir), "--work", str(work),
+                 "--config-out", str(cfg_path), "--duration", "1", "--indoor",
+                 "--mocap-latency", "0.05", "--ev-delay", "0"]) == 0
+    assert load_config(cfg_path).mocap.latency == 0.0
+    # outdoors again: the lab's parameters are PX4's to forget (the instance starts from
+    # its airframe's), and no PX4_PARAM_ is set
+    (work / "instance_0" / "parameters.bson").write_text("lab")
+    assert main(["px4", "--vehicles", "3", "--px4-dir", str(px4_dir), "--work", str(work),
+                 "--config-out", str(cfg_path), "--duration", "1"]) == 0
+    assert not (work / "instance_0" / "parameters.bson").exists()
+    assert json.loads((work / "instance_0" / "started.json").read_text())["params"] == {}
+    assert load_config(cfg_path).mocap is None
+    capsys.readouterr()
+    assert main(["px4", "--vehicles", "3", "--px4-dir", str(px4_dir), "--work", str(work),
+                 "--fault", "1:unseen@5-8", "--duration", "1"]) == 2
+    assert "a mocap fault needs --indoor" in capsys.readouterr().err

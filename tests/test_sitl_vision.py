@@ -5,6 +5,7 @@ MAVSDK's mocap plugin sends, a biased pose, a wrong heading and vision loss."""
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import time
 
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 from conftest_sitl import free_udp_ports, ground_station, wait_until
 from mavsdk.asyncio.plugins.action import ActionError, ActionResult
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkMessage
 from mavsdk.asyncio.plugins.mocap import (
     AngleBody,
     Covariance,
@@ -160,8 +162,13 @@ def test_vision_gives_local_position_and_reports_what_was_sent():
 
             await send(lambda: mocap.set_vision_position_estimate(vpe(sent, 0.3)), 1.0)
             health = await tel.health()
-            assert health.is_local_position_ok and health.is_armable
+            # as PX4: a local position, but Hold (the mode it arms in) needs a global one
+            assert health.is_local_position_ok and not health.is_armable
             assert not health.is_global_position_ok  # no GPS fused
+            await set_origin(link)
+            await send(lambda: mocap.set_vision_position_estimate(vpe(sent, 0.3)), 0.5)
+            health = await tel.health()
+            assert health.is_local_position_ok and health.is_armable
             pv = await tel.position_velocity_ned()
             got = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
             assert got == pytest.approx(sent, abs=0.02)
@@ -192,9 +199,21 @@ def test_vision_gives_local_position_and_reports_what_was_sent():
         asyncio.run(main())
 
 
+async def set_origin(link, sysid: int = 1) -> None:
+    """SET_GPS_GLOBAL_ORIGIN, as the ground station sends it indoors (PX4 refuses Hold,
+    so arming, without a global position)."""
+    await link.direct.send_message(MavlinkMessage("SET_GPS_GLOBAL_ORIGIN", 0, 0, sysid, 1,
+                                                  json.dumps({"target_system": sysid,
+                                                              "latitude": 473977420,
+                                                              "longitude": 85455940,
+                                                              "altitude": 0,
+                                                              "time_usec": 0})))
+
+
 async def _take_off(link, swarm) -> None:
     tel = link.telemetry
     await connected(link)
+    await set_origin(link)
     await wait_until(lambda: _health(tel, "is_armable"), 5.0, what="armable")
     await link.action.arm()
     await link.action.takeoff()
@@ -212,7 +231,8 @@ async def _health(tel, name: str) -> bool:
 def test_biased_vision_moves_the_vehicle_and_loss_descends():
     """In Hold, a 1 m north bias in the pose moves the real vehicle 1 m south (it flies
     on the estimate); the poses stopping triggers the position-loss failsafe: it
-    descends (reported as Land), lands and disarms."""
+    descends (reported as Land) to the floor and, as PX4, stays armed there until the
+    poses are back: then it detects its landing and disarms."""
     port = free_udp_ports(1)[0]
     swarm = SimSwarm([spec(port, params={**VISION, **FAST})])
     v = swarm.vehicle(1)
@@ -247,10 +267,20 @@ def test_biased_vision_moves_the_vehicle_and_loss_descends():
             await wait_until(lambda: _mode(link, FlightMode.LAND), 3.0, what="Land")
             assert time.monotonic() - t_lost < 1.5
             assert swarm.call(lambda: v.autopilot.nav_mode) is Mode.LAND
-            await wait_until(lambda: _landed(link), 8.0, what="on the ground")
-            await wait_until(lambda: _not(link.telemetry.armed), 3.0, what="disarmed")
+            async def floor():
+                return v.truth().position[2] < 0.05
+            await wait_until(floor, 8.0, what="on the floor")
             assert abs(v.truth().position[1] - now[1]) < 0.3  # straight down
             assert any("no local position" in t for t in texts), texts
+            # as PX4: no landing detected without a position, armed on the floor ...
+            await asyncio.sleep(2.0)
+            assert await link.telemetry.armed() and not await _landed(link)
+            # ... until the poses are back
+            task.cancel()
+            feeder.running, feeder.bias = True, np.zeros(3)
+            task = asyncio.create_task(feeder.run())
+            await wait_until(lambda: _landed(link), 5.0, what="landing detected")
+            await wait_until(lambda: _not(link.telemetry.armed), 5.0, what="disarmed")
             task.cancel()
             listener.cancel()
 

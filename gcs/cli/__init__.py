@@ -21,8 +21,8 @@ def build_parser() -> argparse.ArgumentParser:
     from gcs.cli.fit import add_fit_arguments
     from gcs.cli.flight import add_fly_arguments, add_sim_arguments
     from gcs.cli.log import add_replay_arguments, add_report_arguments
+    from gcs.cli.px4 import add_px4_arguments
     from gcs.cli.sitl import add_arguments as add_sitl_arguments
-    from gcs.cli.sitl import add_px4_arguments
 
     p = argparse.ArgumentParser(
         prog="swarmcap",
@@ -38,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("sitl", "simulated PX4 vehicles on PX4 SITL's ports (no PX4 needed)",
          add_sitl_arguments, _lazy("gcs.cli.sitl")),
         ("px4", "start N PX4 SITL (SIH) instances from a PX4-Autopilot build",
-         add_px4_arguments, _lazy("gcs.cli.sitl", "main_px4")),
+         add_px4_arguments, _lazy("gcs.cli.px4", "main_px4")),
         ("eval", "evaluate methods over many simulated episodes", add_eval_arguments,
          _lazy("gcs.cli.analysis", "main_eval")),
         ("replay", "replay a recorded flight in the web view (timeline: play, scrub)",

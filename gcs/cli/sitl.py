@@ -1,13 +1,14 @@
-"""`swarmcap sitl` and `swarmcap px4`: vehicles for the ground station to fly.
+"""`swarmcap sitl`: simulated vehicles for the ground station to fly (and what `swarmcap
+px4`, gcs.cli.px4, shares with it: the faults typed at run time, the indoor options).
 
     swarmcap sitl --vehicles 5 [--spawn-spacing 2.0] [--base-port 14540] ...
-    swarmcap px4 --vehicles 5 [--px4-dir DIR] [--fresh]
 
 `sitl` runs our simulated PX4 vehicles (sitl.swarm) until Ctrl-C: instance i has system id
 i + 1 and sends to 127.0.0.1:14540 + i (instances 10 and up share 14549); connect MAVSDK
 with udpin://127.0.0.1:14540 (one connection per port). `px4` starts real PX4 SITL (SIH)
-instances from a PX4-Autopilot build (sitl.px4). Both write the ground station's
-configuration for the swarm they started.
+instances from a PX4-Autopilot build (sitl.px4), `--indoor` as a motion-capture lab's
+(sitl.mocap_px4). Both write the ground station's configuration for the swarm they
+started.
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import resource
 import signal
 import sys
@@ -24,13 +24,14 @@ import time
 from pathlib import Path
 
 from mission.frames import GeoRef
-from sitl.ports import PX4_BASE_PORT, offboard_port
-from sitl.px4 import Px4NotFound, px4_build, quiet_links, start_instances, stop_instances
+from sitl.ports import PX4_BASE_PORT
+from sitl.px4 import indoor_params
 
 # The vehicles' modules (numba's kernels) are imported when a command runs, not when the
 # command line is parsed.
 
-__all__ = ["add_arguments", "add_px4_arguments", "main", "main_px4"]
+__all__ = ["add_arguments", "add_indoor_arguments", "ev_delay_ms", "fault_kind", "fault_lines",
+           "main", "mocap_table"]
 
 
 def _param(text: str) -> tuple[str, float]:
@@ -42,6 +43,50 @@ def _param(text: str) -> tuple[str, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r}: {value!r} is not a number") from None
     return name.strip().upper(), int(number) if number.is_integer() else number
+
+
+def add_indoor_arguments(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--indoor", action="store_true",
+                   help=f"the indoor lab: no GPS, EKF2 on motion capture (sitl.px4."
+                        f"indoor_params), and a mocap of {what} streamed to the ground "
+                        "station (sitl.mocap_px4), whose configuration gets the [mocap] "
+                        "table for it; SYSID:unseen@T1-T2 faults hide a vehicle's body")
+    p.add_argument("--mocap-rate", type=float, default=100.0, help="Hz of mocap frames")
+    p.add_argument("--mocap-latency", type=float, default=0.0,
+                   help="s from a pose to its frame (default 0)")
+    p.add_argument("--mocap-noise", type=float, default=0.0005,
+                   help="m of position noise per axis (default 0.0005)")
+    p.add_argument("--mocap-drop", type=float, default=0.0,
+                   help="probability that a body is missing from a frame (default 0)")
+    p.add_argument("--mocap-axes", choices=("zup", "yup"), default="zup",
+                   help="the mocap's up axis (yup: OptiTrack's Motive)")
+    p.add_argument("--mocap-port", type=int, default=None,
+                   help="the ground station's mocap port (default 17900)")
+    p.add_argument("--ev-delay", type=float, default=None, metavar="MS",
+                   help="EKF2_EV_DELAY set at boot, and the mocap latency the configuration "
+                        "declares (default: --mocap-latency, matched)")
+
+
+def ev_delay_ms(args: argparse.Namespace) -> float:
+    ms = 1000.0 * args.mocap_latency if args.ev_delay is None else args.ev_delay
+    if not 0.0 <= ms <= 300.0:
+        raise ValueError(f"--ev-delay {ms:g}: must be in 0..300 ms")
+    return ms
+
+
+def mocap_table(args: argparse.Namespace, ev_delay: float) -> dict | None:
+    """The [mocap] table of an --indoor swarm's configuration."""
+    from sitl.mocap_px4 import MOCAP_PORT
+
+    if not args.indoor:
+        return None
+    return {"system": "udp", "host": f"127.0.0.1:{args.mocap_port or MOCAP_PORT}",
+            "axes": args.mocap_axes, "rate": min(max(args.mocap_rate, 50.0), 1000.0),
+            "latency": round(ev_delay / 1000.0, 4)}
+
+
+def fault_kind(text: str) -> str:
+    return text.partition(":")[2].partition("@")[0].partition("=")[0]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -96,6 +141,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config-out", metavar="TOML", default=None,
                         help="write the ground station's configuration for this swarm (the "
                              "last vehicle is the target) for `swarmcap fly`")
+    add_indoor_arguments(parser, "the simulator's truth (sitl.mocap_sim)")
 
 
 def _specs(args: argparse.Namespace):
@@ -105,6 +151,8 @@ def _specs(args: argparse.Namespace):
 
     scheduled: dict[int, list[tuple[str, float]]] = {}
     for text in args.fault:
+        if fault_kind(text) == "unseen":
+            continue  # the mocap's (main)
         sid, kind, t = parse_fault(text)
         if not 1 <= sid <= args.vehicles:
             raise ValueError(f"--fault {text!r}: no vehicle with system id {sid} "
@@ -121,9 +169,10 @@ def _specs(args: argparse.Namespace):
             model = {"model": load_vehicle(args.vehicle)}
         except ConfigError as e:
             raise ValueError(f"--vehicle: {e}") from None
+    params = {**(indoor_params(ev_delay_ms(args)) if args.indoor else {}), **dict(args.param)}
     specs = px4_specs(args.vehicles, args.spawn_spacing, args.base_port, host=args.host,
                       boot_time=args.boot_time, physics_rate=args.physics_rate,
-                      params=dict(args.param), **model)
+                      params=params, **model)
     out = []
     for s in specs:
         faults = Faults(loss=args.loss, latency=args.latency, battery_drain=args.battery_drain,
@@ -147,11 +196,14 @@ def fault_lines(lines, apply, log=print) -> None:
             log(f"fault refused: {e}", flush=True)
 
 
-def read_faults(swarm, lines, log=print) -> None:
-    """Apply a fault `SYSID:KIND` per line of `lines` at once (until they end)."""
+def read_faults(swarm, lines, log=print, mocap=None) -> None:
+    """Apply a fault `SYSID:KIND` per line of `lines` at once (until they end); with
+    `mocap` (a SimMocap), `SYSID:unseen[@T1-T2]` hides a body."""
     from sitl.faults import parse_fault
 
     def apply(text: str) -> str:
+        if fault_kind(text) == "unseen":
+            return _hide(mocap, swarm, text)
         sid, kind, _ = parse_fault(text)
         v = swarm.vehicle(sid)
         now = swarm.elapsed()
@@ -159,6 +211,27 @@ def read_faults(swarm, lines, log=print) -> None:
         return f"fault: vehicle {sid} {kind} from {now:.2f} s"
 
     fault_lines(lines, apply, log)
+
+
+def _hide(mocap, swarm, text: str, now: float | None = None) -> str:
+    """`SYSID:unseen@T1-T2` on a SimMocap: its body missing from T1 to T2 s after `now`
+    (s of the swarm's clock; default: now)."""
+    from sitl.mocap_px4 import parse_mocap_fault
+
+    f = parse_mocap_fault(text)
+    if mocap is None:
+        raise ValueError(f"{text!r}: a mocap fault needs --indoor")
+    name = mocap.body_of(f.sysid)
+    if name is None:
+        raise ValueError(f"{text!r}: no body on system id {f.sysid}")
+    start = (swarm.elapsed() if now is None else now) + f.start
+    seconds = min(f.end - f.start, 1e6)
+    delay = start - swarm.elapsed()
+    if delay <= 0:
+        mocap.occlude(name, seconds)
+    else:
+        threading.Timer(delay, mocap.occlude, (name, seconds)).start()
+    return f"fault: vehicle {f.sysid} unseen from {start:.2f} s"
 
 
 def write_states(swarm, f) -> None:
@@ -200,6 +273,25 @@ def main(args: argparse.Namespace) -> int:
     except OSError as e:
         print(f"swarmcap sitl: cannot open the vehicles' ports: {e}", file=sys.stderr)
         return 1
+    mocap, stream = None, None
+    if args.indoor:
+        from sitl.mocap_px4 import MOCAP_PORT, SimMocapStream
+        from sitl.mocap_sim import SimMocap
+
+        names = [f"c{i + 1}" for i in range(len(specs) - 1)] + ["target"]
+        try:
+            mocap = SimMocap(swarm, {n: s.sysid for n, s in zip(names, specs, strict=True)},
+                             rate=args.mocap_rate, axes=args.mocap_axes,
+                             noise=args.mocap_noise, latency=args.mocap_latency,
+                             drop=args.mocap_drop)
+        except ValueError as e:
+            swarm.stop()
+            print(f"swarmcap sitl: {e}", file=sys.stderr)
+            return 2
+        for text in args.fault:
+            if fault_kind(text) == "unseen":
+                _hide(mocap, swarm, text, now=0.0)
+        stream = SimMocapStream(mocap, ("127.0.0.1", args.mocap_port or MOCAP_PORT)).start()
     for v in swarm.vehicles:
         s = v.spec
         print(f"vehicle sysid {v.system_id:3d}  spawn ENU ({s.spawn[0]:.1f}, {s.spawn[1]:.1f}, "
@@ -214,13 +306,15 @@ def main(args: argparse.Namespace) -> int:
             vehicles = swarm_vehicles(spawns, [s.sysid for s in specs], urls)
             out = Path(args.config_out)
             tmp = out.with_name(out.name + ".part")  # whole or not at all for a reader
-            tmp.write_text(swarm_config_text(vehicles, arena_for(len(specs) - 1, spawns)))
+            table = mocap_table(args, ev_delay_ms(args))
+            tmp.write_text(swarm_config_text(vehicles, arena_for(len(specs) - 1, spawns),
+                                             {"mocap": table} if table else None))
             tmp.replace(out)
             print(f"ground station configuration: {args.config_out}")
     print("running; Ctrl-C stops", flush=True)
     if args.faults_from_stdin:
-        threading.Thread(target=read_faults, args=(swarm, sys.stdin), daemon=True,
-                         name="sitl-faults").start()
+        threading.Thread(target=read_faults, args=(swarm, sys.stdin, print, mocap),
+                         daemon=True, name="sitl-faults").start()
     stop = threading.Event()
     handlers = {sig: signal.signal(sig, lambda *_: stop.set())
                 for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -238,155 +332,11 @@ def main(args: argparse.Namespace) -> int:
         if states is not None:
             write_states(swarm, states)
             states.close()
+        if stream is not None:
+            stream.stop()
         swarm.stop()
     wall, cpu = time.monotonic() - wall0, time.process_time() - cpu0
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"stopped after {wall:.1f} s: CPU {100 * cpu / wall:.1f} % of one core, "
           f"peak RSS {peak_mb:.0f} MB")
     return 0
-
-
-# -- swarmcap px4 ------------------------------------------------------------------------
-
-
-def write_config(path: Path, n: int, spacing: float, host: str = "127.0.0.1",
-                 relayed: bool = False, work: Path | None = None) -> None:
-    """The ground station's configuration: instance i offset i * spacing m east; through
-    the relay, each vehicle on its own port (sitl.relay); with `work` (PX4's instance
-    folders), where each instance writes its ULogs."""
-    from gcs.config import arena_for, swarm_config_text, swarm_vehicles
-    from sitl.relay import relay_port
-
-    spawns = [(i * spacing, 0.0, 0.0) for i in range(n)]
-    urls = [f"udpin://{host}:{relay_port(i) if relayed else offboard_port(i)}"
-            for i in range(n)]
-    ulogs = ([str((work / f"instance_{i}" / "log").resolve()) for i in range(n)]
-             if work is not None else None)
-    path.write_text(swarm_config_text(swarm_vehicles(spawns, [i + 1 for i in range(n)], urls,
-                                                     ulogs), arena_for(n - 1, spawns)))
-
-
-def add_px4_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--vehicles", type=int, default=5, help="instances (the last: the target)")
-    p.add_argument("--px4-dir", default=os.environ.get("PX4_DIR"),
-                   help="PX4-Autopilot checkout (default: $PX4_DIR)")
-    p.add_argument("--work", default="px4-sitl", help="folder of the instance_i folders")
-    p.add_argument("--fresh", action="store_true", help="clear each instance's parameters/logs")
-    p.add_argument("--spacing", type=float, default=2.0, help="m between places, east")
-    p.add_argument("--speed-factor", type=float, default=None, help="PX4_SIM_SPEED_FACTOR")
-    p.add_argument("--config-out", default="swarm.toml", help="configuration to write")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many s")
-    p.add_argument("--fault", action="append", default=[], metavar="SYSID:KIND[=V]@T[-T2]",
-                   help="break one vehicle's link from T s after start (until T2): cut (both "
-                        "ways), mute (nothing from it), deaf (nothing to it), loss=P, "
-                        "latency=S; through a relay between the ground station and PX4 "
-                        "(each vehicle on its own port, RELAY_BASE_PORT + i); repeatable")
-    p.add_argument("--relay", action="store_true",
-                   help="run the relay without faults (for --faults-from-stdin)")
-    p.add_argument("--faults-from-stdin", action="store_true",
-                   help="also take faults from standard input, one SYSID:KIND[=V][@T-T2] a "
-                        "line, applied from now (times relative to now)")
-    p.add_argument("--states", metavar="FILE", default=None,
-                   help="write the vehicles' true state (SIH's, from its display link) twice "
-                        "a second, the JSON lines of `swarmcap sitl --states`")
-    p.add_argument("--qgc", action="store_true",
-                   help="keep each instance's QGroundControl link (18570 + i -> 14550) "
-                        "streaming; by default it is stopped, with the camera and gimbal "
-                        "links, as nobody here listens to them")
-
-
-def main_px4(args: argparse.Namespace) -> int:
-    """PX4 SITL instances until Ctrl-C / SIGTERM (or --duration); 0 on a clean stop, 2 on
-    bad input, 1 when the ports cannot be opened."""
-    from sitl.px4 import Truth, ulogs
-    from sitl.relay import Relay, parse_link_fault
-
-    if not 2 <= args.vehicles <= 254:
-        print(f"swarmcap px4: --vehicles {args.vehicles}: must be in 2..254", file=sys.stderr)
-        return 2
-    try:
-        build = px4_build(args.px4_dir)
-        faults = [parse_link_fault(f) for f in args.fault]
-        for f in faults:
-            if f.sysid > args.vehicles:
-                raise ValueError(f"--fault: no vehicle with system id {f.sysid} (have "
-                                 f"1..{args.vehicles})")
-    except (Px4NotFound, ValueError) as e:
-        print(f"swarmcap px4: {e}", file=sys.stderr)
-        return 2
-    relayed = bool(faults or args.relay or args.faults_from_stdin)
-    spawns = [(i * args.spacing, 0.0, 0.0) for i in range(args.vehicles)]
-    try:
-        relay = Relay(args.vehicles, faults).start() if relayed else None
-        truth = Truth(args.vehicles, spawns) if args.states else None
-        states = open(args.states, "w") if args.states else None  # noqa: SIM115
-    except OSError as e:
-        print(f"swarmcap px4: cannot open the relay's or the display links' ports, or "
-              f"--states: {e}", file=sys.stderr)
-        return 1
-    work = Path(args.work)
-    started = time.time()
-    procs = start_instances(build, args.vehicles, work, args.fresh, args.speed_factor)
-    write_config(Path(args.config_out), args.vehicles, args.spacing, relayed=relayed,
-                 work=work)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        missed = quiet_links(build, work, args.vehicles, keep_qgc=args.qgc)
-        if missed:
-            print(f"swarmcap px4: not started within 30 s: {', '.join(missed)} (see "
-                  f"{work}/instance_*/px4.log)", file=sys.stderr)
-        print(f"{args.vehicles} PX4 SITL instances in {work}/instance_*; configuration: "
-              f"{args.config_out}" + (" (through the fault relay)" if relayed else "")
-              + "; Ctrl-C stops them", flush=True)
-        if args.faults_from_stdin and relay is not None:
-            threading.Thread(target=_relay_faults, args=(relay, sys.stdin), daemon=True,
-                             name="px4-faults").start()
-        deadline = None if args.duration is None else time.monotonic() + args.duration
-        while not stop.wait(0.5):
-            if states is not None:
-                _write_truth(truth, relay, started, states)
-            if deadline is not None and time.monotonic() >= deadline:
-                break
-            dead = [i for i, p in enumerate(procs) if p.poll() is not None]
-            if dead:
-                print(f"swarmcap px4: instance {dead[0]} exited (see "
-                      f"{work}/instance_{dead[0]}/px4.log)", file=sys.stderr)
-                break
-    finally:
-        for sig, h in previous.items():
-            signal.signal(sig, h)
-        stop_instances(procs)
-        if states is not None:
-            _write_truth(truth, relay, started, states)
-            states.close()
-            truth.close()
-        if relay is not None:
-            relay.stop()
-    print("all instances stopped")
-    print("ULogs: " + json.dumps({str(k): v for k, v in
-                                  ulogs(work, args.vehicles, started - 1.0).items()}))
-    return 0
-
-
-def _write_truth(truth, relay, started: float, f) -> None:
-    now = time.time()
-    line = {"t": round(now - started, 3), "wall": round(now, 3), "vehicles": truth.read()}
-    f.write(json.dumps(line) + "\n")
-    f.flush()
-
-
-def _relay_faults(relay, lines, log=print) -> None:
-    """Faults `SYSID:KIND[=V][@T1-T2]` from `lines`, their times from now."""
-    import dataclasses
-
-    from sitl.relay import parse_link_fault
-
-    def apply(text: str) -> str:
-        f = parse_link_fault(text)
-        now = relay.elapsed()
-        relay.add(dataclasses.replace(f, start=now + f.start, end=now + f.end))
-        return f"fault: vehicle {f.sysid} {f.kind} from {now + f.start:.2f} s"
-
-    fault_lines(lines, apply, log)

@@ -370,6 +370,9 @@ class HostedLink(LinkReadout):
         return await self._call("request_streams", dict(rates),
                                 timeout=self.timeout * max(1, len(rates)))
 
+    async def set_global_origin(self, lat: float, lon: float, alt: float) -> None:
+        await self._call("set_global_origin", lat, lon, alt)
+
     async def get_param(self, name: str, kind: str) -> float:
         return await self._call("get_param", name, kind)
 

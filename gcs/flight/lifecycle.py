@@ -772,6 +772,8 @@ class Flight:
         if (task := self._landing_task(v)) is not None:  # one landing at a time
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(asyncio.shield(task), 3 * timeout)
+        if not v.armed and v.connected():
+            return  # disarmed by its heartbeat: also when it sends no position (mocap lost)
         if self._silent(v):
             self._left.add(v.name)
             self.note(v.name, "silent: left to its own failsafe; land sent in case it hears")
@@ -857,7 +859,9 @@ class Flight:
 
     def _outcome(self, v) -> VehicleOutcome:
         notes = self._notes.get(v.name, [])
-        known = v.age() <= self.cfg.flight.link_timeout
+        # heard: its position recent, or its heartbeat (a PX4 without a position, its mocap
+        # body lost, still says whether it is armed)
+        known = v.age() <= self.cfg.flight.link_timeout or v.connected()
         return classify(v.name, known=known, armed=v.armed, in_air=v.in_air,
                         took_off=v.name in self._took_off, position=v.position,
                         what="; ".join(notes) or ("flew and landed" if v.name in self._took_off

@@ -369,6 +369,19 @@ class VehicleLink(LinkReadout):
             raise CommandError(self.name, f"stream {name}", result.name if code is None
                                else f"MAV_RESULT {code}")
 
+    async def set_global_origin(self, lat: float, lon: float, alt: float) -> None:
+        """SET_GPS_GLOBAL_ORIGIN (deg, deg, m AMSL): where EKF2's local origin is on the
+        earth. Without GPS (indoors) PX4 has no global position until it is told, and
+        refuses Hold, Return and its geofence; PX4 acknowledges nothing (EKF2 logs it)."""
+        fields = {"target_system": self._sid, "latitude": round(lat * 1e7),
+                  "longitude": round(lon * 1e7), "altitude": round(alt * 1000),
+                  "time_usec": 0}
+        try:
+            self._direct.send_message(MavlinkMessage("SET_GPS_GLOBAL_ORIGIN", 0, 0, self._sid,
+                                                     1, json.dumps(fields)))
+        except MavlinkDirectError as e:
+            raise CommandError(self.name, "set global origin", str(e)) from None
+
     async def request_streams(self, rates: dict[str, float]) -> list[str]:
         """Each stream of `rates` (gcs.flight.streams) asked for in turn; the names of
         those the vehicle refused or did not answer (it streams them as before). A vehicle

@@ -13,9 +13,10 @@ estimate, predicted to the tick, is the mission's target.
 
 Timestamps: a frame's capture time is its arrival (time.monotonic) less the configured
 mocap latency, passed as time_usec in microseconds of that clock. Whether it reaches PX4
-in the autopilot's time depends on a converged TIMESYNC (MAVSDK 4 as measured with our
-simulated vehicles does none, and PX4 then stamps a vision sample with its arrival), so
-EKF2_EV_DELAY must carry the mocap + link latency: gcs.flight.ekf checks it at pre-flight.
+in the autopilot's time depends on a converged TIMESYNC (MAVSDK 4 does none, and PX4 then
+stamps a vision sample with its arrival: on PX4 SITL vehicle_visual_odometry's
+timestamp_sample is its timestamp), so EKF2_EV_DELAY must carry the mocap + link latency:
+gcs.flight.ekf checks it at pre-flight.
 
 Long because the fusion thread and the state it shares with the loop (under one lock)
 must be read together to see that they are consistent.
@@ -40,9 +41,11 @@ from mission.frames import enu_to_ned, mocap_to_enu, quat_enu_flu_to_ned_frd, qu
 from mission.tracking import TargetFilter
 
 MIN_FORWARD_HZ = 50.0  # PX4's vision fusion wants >= 50 Hz per vehicle (the issue's bound)
+RATE_JITTER = 0.1  # a 50 Hz mocap measures 49.8 Hz over its last frames (PX4 SITL's)
 JUMP_SLACK = 0.05  # m: allowed beyond max_speed * dt (noise, frame-time jitter)
 OUTLIER_EVENT_EVERY = 1.0  # s: at most one outlier event per body this often
 SEND_FAIL_EVENT = 1.0  # s of failing sends in a row before an event
+FUSED_WITHIN = 0.15  # m: PX4's estimate this close to the mocap's pose on the ground: fused
 
 
 @dataclass
@@ -151,6 +154,9 @@ class MocapFusion:
                 self._events.append(("fault", "mocap: source blocked at stop"))
             else:
                 self._thread = None
+                close = getattr(self.source, "close", None)  # a socket of ours (UdpMocap)
+                if close is not None:
+                    close()
         for tr in self.tracks.values():
             if tr.sink is not None and hasattr(tr.sink, "close"):
                 tr.sink.close()
@@ -354,7 +360,7 @@ class MocapFusion:
                 problems.append((v, f"mocap body {b!r} " + ("never seen" if st == "unseen"
                                                             else f"unseen {age:.1f} s")))
         hz = self.frame_rate(now)
-        if self.frames and hz < MIN_FORWARD_HZ:
+        if self.frames and hz < MIN_FORWARD_HZ * (1.0 - RATE_JITTER):
             problems.append(("mocap", f"frame rate {hz:.0f} Hz below {MIN_FORWARD_HZ:g} Hz"))
         return problems + self.param_problems
 
@@ -380,6 +386,33 @@ class MocapFusion:
                            else ""))
         self.param_problems = [(m.vehicle, m.text()) for m in found]
         return self.param_problems
+
+    async def check_fused(self, links, names, wait: float = 5.0) -> list[tuple[str, str]]:
+        """(vehicle, problem) for each of `names` (of `links`) whose PX4 does not fuse its
+        poses: no local position, or its estimate (world ENU) farther than FUSED_WITHIN from
+        its body's pose after up to `wait` s; naming PX4's own complaint when it made one."""
+        deadline = time.monotonic() + wait
+        while True:
+            problems = []
+            for v in names:
+                link, b = links.get(v), self.by_vehicle.get(v)
+                pose = None if b is None else self.pose(b)
+                if link is None or pose is None or self.tracks[b].sent == 0:
+                    continue  # unseen bodies are preflight()'s
+                if not link.local_ok:
+                    gap = "no local position"
+                else:
+                    d = float(np.linalg.norm(link.position - pose[1]))
+                    if d <= FUSED_WITHIN:
+                        continue
+                    gap = f"its position {d:.2f} m from its mocap pose"
+                said = "; ".join(link.reasons(least="WARNING")[-2:])
+                problems.append((v, f"EKF2 does not fuse the mocap's poses ({gap}; check "
+                                 "EKF2_EV_CTRL, EKF2_HGT_REF, mocap.axes and the body's "
+                                 "frame)" + (f": PX4 says {said!r}" if said else "")))
+            if not problems or time.monotonic() >= deadline:
+                return problems
+            await asyncio.sleep(0.2)
 
     # -- results ---------------------------------------------------------------------------
 

@@ -1,8 +1,9 @@
 """The mocap's ends: where frames come from, where poses go, and the target it shows.
 
 - `open_source`: libmotioncapture's connection (vicon, optitrack, qualisys, vrpn, mock),
-  or the simulator's `sitl.mocap_sim.SimMocap` for `swarmcap sim --mocap` (same interface:
-  waitForNextFrame(), rigidBodies).
+  the simulator's `sitl.mocap_sim.SimMocap` for `swarmcap sim --mocap`, or `UdpMocap`,
+  frames as JSON datagrams (what `swarmcap px4 --indoor` serves from SIH's truth); the same
+  interface: waitForNextFrame(), rigidBodies.
 - `MavsdkSink`: one vehicle's pose feed through MAVSDK's synchronous mocap plugin
   (VISION_POSITION_ESTIMATE or ODOMETRY, callable from the mocap thread).
 - `ObservedTarget` / `MocapTarget`: a target seen only through the mocap, as the control
@@ -19,8 +20,8 @@ from gcs.config import MocapConfig, VehicleConfig
 from gcs.flight.tick import VehicleSample
 from mission.frames import euler_from_quat_ned, quat_enu_flu_to_ned_frd
 
-__all__ = ["MavsdkSink", "MocapError", "MocapTarget", "ObservedTarget", "open_source",
-           "pose_covariance"]
+__all__ = ["MavsdkSink", "MocapError", "MocapTarget", "ObservedTarget", "UdpMocap",
+           "open_source", "pose_covariance"]
 
 _COV_DIAG = (0, 6, 11, 15, 18, 20)  # diagonal of a 6x6 upper triangle, row-major (21)
 
@@ -37,6 +38,8 @@ def open_source(cfg: MocapConfig, sim=None):
             raise MocapError("mocap.system = 'sim': the simulated mocap exists only in "
                              "`swarmcap sim --mocap`")
         return sim
+    if cfg.system == "udp":
+        return UdpMocap(cfg.host)
     import motioncapture
 
     opts = {"rigid_bodies": cfg.mock_bodies} if cfg.system == "mock" else {"hostname": cfg.host}
@@ -45,6 +48,76 @@ def open_source(cfg: MocapConfig, sim=None):
     except RuntimeError as e:
         where = "" if cfg.system == "mock" else f" at {cfg.host}"
         raise MocapError(f"mocap: cannot connect to {cfg.system}{where}: {e}") from None
+
+
+class _Rotation:
+    __slots__ = ("w", "x", "y", "z")
+
+    def __init__(self, w: float, x: float, y: float, z: float) -> None:
+        self.w, self.x, self.y, self.z = w, x, y, z
+
+
+class _Body:
+    """A rigid body of a frame, as libmotioncapture's binding gives it."""
+
+    __slots__ = ("name", "position", "rotation")
+
+    def __init__(self, name: str, position: np.ndarray, rotation: _Rotation) -> None:
+        self.name, self.position, self.rotation = name, position, rotation
+
+
+class UdpMocap:
+    """Mocap frames as JSON datagrams on a UDP port ("HOST:PORT", bound here), each
+    {"frame": k, "t": s, "axes": ..., "bodies": {name: [x, y, z, qw, qx, qy, qz]}} in the
+    mocap's axes: `swarmcap px4 --indoor` (sitl.mocap_px4) serves SIH's truth so. A reader
+    that falls behind gets the newest frame; no frame for `timeout` s raises MocapError
+    (the fusion reports it and waits on)."""
+
+    def __init__(self, address: str, timeout: float = 1.0) -> None:
+        import socket
+
+        host, _, port = address.rpartition(":")
+        self.address = address
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind((host or "0.0.0.0", int(port)))
+        except (OSError, ValueError) as e:
+            self._sock.close()
+            raise MocapError(f"mocap: cannot listen on udp {address}: {e}") from None
+        self._sock.settimeout(timeout)
+        self.timeout = timeout
+        self.rigidBodies: dict[str, _Body] = {}
+        self.frame_number = -1
+        self.bad = 0  # datagrams that were not frames
+
+    def waitForNextFrame(self) -> None:  # noqa: N802 (libmotioncapture's name)
+        import json
+
+        try:
+            data = self._sock.recv(65535)
+        except TimeoutError:
+            raise MocapError(f"no frame on udp {self.address} for {self.timeout:g} s") from None
+        self._sock.setblocking(False)
+        try:  # the newest of what has queued
+            while True:
+                data = self._sock.recv(65535)
+        except (OSError, BlockingIOError):
+            pass
+        finally:
+            self._sock.settimeout(self.timeout)
+        try:
+            frame = json.loads(data)
+            bodies = {str(n): _Body(str(n), np.asarray(v[:3], dtype=np.float64),
+                                    _Rotation(*(float(c) for c in v[3:7])))
+                      for n, v in frame["bodies"].items() if len(v) == 7}
+            number = int(frame["frame"])
+        except (ValueError, KeyError, TypeError) as e:
+            self.bad += 1
+            raise MocapError(f"udp {self.address}: not a mocap frame ({e})") from None
+        self.rigidBodies, self.frame_number = bodies, number
+
+    def close(self) -> None:
+        self._sock.close()
 
 
 def pose_covariance(pos_std: float, angle_std: float) -> list[float]:
@@ -98,8 +171,10 @@ class MavsdkSink:
 
 class MocapTarget:
     """The target's state from the mocap's filter (gcs.flight.control's target source):
-    unknown before its first fix and once its body is lost (the estimate then stops where
-    the track was)."""
+    unknown before its first fix. Once its body is lost the estimate stops where the track
+    was and its age is the time unseen, so the mission holds (the capture UAVs hover, a
+    flown target is held: control's never-fly-blind rule) until it is seen again; unseen
+    `mocap.target_hold` s, it is gone (a flown target lands)."""
 
     def __init__(self, fusion) -> None:
         self.fusion = fusion
@@ -108,11 +183,13 @@ class MocapTarget:
         est = self.fusion.target_estimate(now)
         if est is None:
             return np.full(3, np.nan), np.zeros(3), False
-        return est[0], est[1], self.fusion.state_of(self.fusion.target_body, now) != "lost"
+        held = self.fusion.age(self.fusion.target_body, now) <= self.fusion.cfg.target_hold
+        return est[0], est[1], held
 
     def age(self, now: float) -> float:
-        """The filter's estimate is for `now`."""
-        return 0.0
+        """0 while seen (the filter predicts to `now`), else the time unseen."""
+        f = self.fusion
+        return 0.0 if f.state_of(f.target_body, now) != "lost" else f.age(f.target_body, now)
 
 
 class ObservedTarget:
