@@ -501,7 +501,7 @@ class Autopilot:
             still = math.sqrt(nav @ nav) < 0.3 and self.cmd[2] <= TAKEOFF_CMD_UP
             # ... and, on vision, needs it: landed blind (vision lost) PX4 stays armed on
             # the floor until the poses are back (PX4 SITL, SIH: minutes, never disarmed)
-            still = still and self.position_ok
+            still = still and (not self.vision_mode or self.estimator.fusing)
             self._ground_time = self._ground_time + dt if still else 0.0
             if self._ground_time >= LAND_DETECT_S:
                 self.landed = True

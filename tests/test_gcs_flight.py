@@ -312,6 +312,9 @@ class Px4Link:
     def age(self, now=None) -> float:
         return 0.0
 
+    def connected(self) -> bool:
+        return True
+
     def send_velocity(self, v) -> None:
         self.calls.append("setpoint")
 

@@ -63,8 +63,8 @@ def test_frames_reach_the_ground_station_in_the_world_frame(axes):
         assert p[0] == pytest.approx(2.0) and p[2] == pytest.approx(1.5)
         assert p[1] == pytest.approx(t_read - truth.t0, abs=0.05)  # north, as it moves
         assert np.allclose(np.abs(q), np.abs(quat_from_yaw_enu(math.pi / 2)), atol=1e-5)
-        if axes == "yup":  # Motive's: up is y, north is -z
-            assert b.position[1] == pytest.approx(1.5) and b.position[2] < 0.05
+        if axes == "yup":  # Motive's: up is y, north is -z (moving north: z falls)
+            assert b.position[1] == pytest.approx(1.5) and b.position[2] == pytest.approx(-p[1])
         first = source.frame_number
         source.waitForNextFrame()
         assert source.frame_number > first

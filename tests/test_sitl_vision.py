@@ -338,9 +338,9 @@ def test_wrong_vision_heading_flies_sideways():
             assert d[0] > 1.2 and abs(d[1]) < 0.3  # east: 90 deg off
             pv = await link.telemetry.position_velocity_ned()
             assert abs(pv.velocity.east_m_s) < 0.2  # as it believes it is not moving east
-            task.cancel()
-            await link.action.land()
+            await link.action.land()  # on its poses (without them it lands undetected)
             await wait_until(lambda: _landed(link), 8.0, what="landed")
+            task.cancel()
 
     with swarm:
         asyncio.run(main())
