@@ -144,11 +144,13 @@ def scenario(name: str, spec: dict, duration: float, work: Path) -> dict:
             row["north_correlation_min"] = min((v["correlation"] for v in north.values()),
                                                default=None)
             row["wobble_m"] = _wobble(r, up + duration - 10.0, up + duration - 0.5)
+        if up is not None:
+            row["up_wall"] = up
         if "fault" in spec and "fault_wall" in row:
             sid = int(spec["fault"].split(":")[0])
-            modes = []
+            modes = []  # until the mission's end (then the landing of all)
             for s in lines:
-                if s["wall"] >= row["fault_wall"]:
+                if row["fault_wall"] <= s["wall"] < up + duration - 2.0:
                     m = s["vehicles"][sid - 1]["mode"]
                     if not modes or modes[-1] != m:
                         modes.append(m)
@@ -233,8 +235,10 @@ def _meta() -> dict:
 
 def table(rows: list[dict], meta: dict) -> str:
     """The Markdown the README shows: one row per scenario, then what the faults did."""
-    out = [f"Made by `benchmarks/bench_indoor.py --readme README.md` ({meta['date']}, commit "
-           f"{meta['commit']}, {meta['machine']}, {meta['px4']}); 4 + 1, 20 s of mission:",
+    out = [f"Made by `benchmarks/bench_indoor.py --json benchmarks/results/indoor.json "
+           f"--readme README.md` ({meta['date']}, commit {meta['commit']}, {meta['machine']}, "
+           f"{meta['px4']}); 4 + 1, 20 s of mission; a lost body's vehicle dead-reckons, so its "
+           "estimate's p95 is meters:",
            "",
            "| scenario | captured | ring wobble | EKF2 error median / p95 (worst UAV) | "
            "EKF2 height error | closest pair | north slope | mocap to send p50 | ended |",
@@ -255,9 +259,9 @@ def table(rows: list[dict], meta: dict) -> str:
     for r in rows:
         if "px4_modes_after_fault" in r:
             said = "; ".join(e.split(" ", 1)[1] for e in r.get("gcs_said", [])[:6])
-            out += ["", f"- **{r['scenario']}** (`{r['fault']}` {r.get('at', 8):g} s into the "
-                    f"mission): PX4 {' -> '.join(r['px4_modes_after_fault'])}; the ground "
-                    f"station: {said}"]
+            out += ["", f"- **{r['scenario']}** (`{r['fault']}` 8 s into the mission): PX4's "
+                    f"modes until the mission's end {' -> '.join(r['px4_modes_after_fault'])};"
+                    f" the ground station: {said}"]
     return "\n".join(out) + "\n"
 
 
