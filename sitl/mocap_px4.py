@@ -126,6 +126,12 @@ class Px4Mocap:
                 "bodies": bodies}
 
     def _run(self) -> None:
+        from sitl.priority import realtime
+
+        # a mocap keeps its rate: at the simulated vehicles' real-time priority where
+        # allowed (the ground station's loop and links run above normal ones; under a CI
+        # machine's load this thread fell to 35 Hz without it)
+        realtime(True)
         period = 1.0 / self.rate
         k = 0
         start = time.monotonic()

@@ -360,6 +360,9 @@ class MocapFusion:
                 problems.append((v, f"mocap body {b!r} " + ("never seen" if st == "unseen"
                                                             else f"unseen {age:.1f} s")))
         hz = self.frame_rate(now)
+        source_rate = getattr(self.source, "frame_rate", None)  # UdpMocap: what it sends
+        if callable(source_rate):
+            hz = max(hz, source_rate())
         if self.frames and hz < MIN_FORWARD_HZ * (1.0 - RATE_JITTER):
             problems.append(("mocap", f"frame rate {hz:.0f} Hz below {MIN_FORWARD_HZ:g} Hz"))
         return problems + self.param_problems

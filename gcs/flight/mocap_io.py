@@ -12,7 +12,9 @@
 
 from __future__ import annotations
 
+import collections
 import math
+import time
 
 import numpy as np
 
@@ -89,6 +91,7 @@ class UdpMocap:
         self.rigidBodies: dict[str, _Body] = {}
         self.frame_number = -1
         self.bad = 0  # datagrams that were not frames
+        self._arrivals: collections.deque[float] = collections.deque(maxlen=200)
 
     def waitForNextFrame(self) -> None:  # noqa: N802 (libmotioncapture's name)
         import json
@@ -97,10 +100,12 @@ class UdpMocap:
             data = self._sock.recv(65535)
         except TimeoutError:
             raise MocapError(f"no frame on udp {self.address} for {self.timeout:g} s") from None
+        self._arrivals.append(time.monotonic())
         self._sock.setblocking(False)
         try:  # the newest of what has queued
             while True:
                 data = self._sock.recv(65535)
+                self._arrivals.append(time.monotonic())
         except (OSError, BlockingIOError):
             pass
         finally:
@@ -115,6 +120,14 @@ class UdpMocap:
             self.bad += 1
             raise MocapError(f"udp {self.address}: not a mocap frame ({e})") from None
         self.rigidBodies, self.frame_number = bodies, number
+
+    def frame_rate(self) -> float:
+        """Hz of the frames that arrived over the last ones (those a busy reader skipped
+        included): the mocap's own rate."""
+        a = self._arrivals
+        if len(a) < 2 or time.monotonic() - a[-1] > 1.0:
+            return 0.0
+        return (len(a) - 1) / (a[-1] - a[0])
 
     def close(self) -> None:
         self._sock.close()
