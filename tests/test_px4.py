@@ -208,9 +208,12 @@ def test_a_cut_link_px4_lands_that_vehicle_the_rest_keep_the_ring(px4):
     assert left and left[0] < 5.0, "PX4 kept c1 in Offboard without setpoints"
     assert not c1[-1]["armed"] and c1[-1]["position_enu"][2] < 0.1, c1[-1]
     # PX4 flies its last setpoint for COM_OF_LOSS_T (1 s), then lands: it may carry on a
-    # climb it was in (0.36 m seen), never Return's climb to RTL_RETURN_ALT
+    # climb it was in (0.36 m seen; more than 1 m once under a CI rehearsal's load), never
+    # Return's climb to RTL_RETURN_ALT (the fence top, ~3 m above the ring)
     z_cut = c1[0]["position_enu"][2]
-    assert max(v["position_enu"][2] for v in c1) < z_cut + 1.0, "c1 climbed on its failsafe"
+    top = max(v["position_enu"][2] for v in c1)
+    assert top < z_cut + 2.0 and top < px4["config"].geofence[1][2] - 0.5, (
+        f"c1 climbed on its failsafe: {z_cut:.2f} -> {top:.2f} m")
     # the other three: in Offboard, armed, on a ring around the target
     rec = read_recording(f.recording)
     r_l = float(np.nanmedian(rec.r_l[rec.captured]))
