@@ -141,6 +141,7 @@ def scenario(name: str, spec: dict, duration: float, work: Path) -> dict:
                                                        [len(caps) // 2]), 3) if caps else None
             north = north_check(r, lines, up, up + duration)
             row["north_slope"] = [v["slope"] for v in north.values()]
+            row["north_turn_deg"] = [v["turn_deg"] for v in north.values()]
             row["north_correlation_min"] = min((v["correlation"] for v in north.values()),
                                                default=None)
             row["wobble_m"] = _wobble(r, up + duration - 10.0, up + duration - 0.5)

@@ -146,10 +146,11 @@ def test_px4s_estimate_is_the_mocaps_and_north_is_north(indoor):
     assert max(e["p95"] for e in caps) < 0.3, err
     north = north_check(rec, indoor["truth"], *window)
     assert len(north) == N and all(v["moved_m"] > 1.0 for v in north.values()), north
-    # a turned frame shows as a slope near 0 or -1; lag and noise take a few percent (0.93
-    # seen for a UAV that moved 1.8 m)
-    assert all(abs(v["slope"] - 1.0) < 0.1 and v["correlation"] > 0.97
-               for v in north.values()), north
+    # a turned frame shows as a slope near 0 or -1 and a turn of 90 or 180 degrees; lag and
+    # noise take a few percent of the slope (0.93 seen for a UAV that moved 1.8 m), a loaded
+    # CI machine's timing jitter the correlation (0.90 seen, slope 0.998)
+    assert all(abs(v["slope"] - 1.0) < 0.1 and abs(v["turn_deg"]) < 10.0
+               and v["correlation"] > 0.8 for v in north.values()), north
 
 
 def test_the_targets_body_lost_the_mission_holds_then_resumes(indoor):

@@ -63,24 +63,30 @@ def north_check(rec, lines: list[dict], t0: float = -np.inf, t1: float = np.inf
     """Does a vehicle that moves north (SIH's truth: its latitude grows) move north in
     PX4's own frame (its LOCAL_POSITION_NED x, which the ground station's world north is,
     less a fixed origin)? Per capture UAV over [t0, t1]: the least-squares slope of the
-    estimate's northward steps on the truth's, their correlation, and the metres moved
-    north and south in all (a frame turned by the mocap's axes or yaw shows as a slope
-    far from 1 or a correlation far from 1)."""
+    estimate's northward steps on the truth's, their correlation, the metres moved north
+    and south in all, and `turn_deg`, the rotation about up that best maps the truth's
+    horizontal steps onto the estimate's (a frame turned by the mocap's axes or yaw shows
+    as a slope far from 1 and a turn far from 0; timing jitter under load lowers the
+    correlation but leaves the turn near 0)."""
     wall, truth = truth_positions(lines, t0, t1)
     rw = rec.wall * 1e-9
     out = {}
     for i, name in enumerate(rec.captures):
-        est = rec.position[:, i, 1]
-        ok = np.isfinite(est)
+        est = rec.position[:, i, :2]
+        ok = np.isfinite(est).all(axis=1)
         inside = (wall >= rw[ok][0]) & (wall <= rw[ok][-1]) if ok.sum() > 1 else wall < 0
         if inside.sum() < 4:
             continue
-        de = np.diff(np.interp(wall[inside], rw[ok], est[ok]))
-        dt = np.diff(truth[inside, i, 1])
-        denom = float(dt @ dt)
+        de = np.diff(np.stack([np.interp(wall[inside], rw[ok], est[ok, a]) for a in (0, 1)],
+                              axis=1), axis=0)
+        dt = np.diff(truth[inside, i, :2], axis=0)
+        denom = float(dt[:, 1] @ dt[:, 1])
         if denom < 1e-6:
             continue
-        out[name] = {"slope": round(float(de @ dt) / denom, 3),
-                     "correlation": round(float(np.corrcoef(de, dt)[0, 1]), 4),
-                     "moved_m": round(float(np.abs(dt).sum()), 2)}
+        turn = np.arctan2(float(np.sum(dt[:, 0] * de[:, 1] - dt[:, 1] * de[:, 0])),
+                          float(np.sum(dt * de)))
+        out[name] = {"slope": round(float(de[:, 1] @ dt[:, 1]) / denom, 3),
+                     "correlation": round(float(np.corrcoef(de[:, 1], dt[:, 1])[0, 1]), 4),
+                     "turn_deg": round(float(np.degrees(turn)), 1),
+                     "moved_m": round(float(np.abs(dt[:, 1]).sum()), 2)}
     return out
