@@ -13,8 +13,9 @@ approach: the assigned rotating point; pipeline: the four-term controller), in t
 phases the target's acceleration fed forward and the velocity-error boost or PX4's
 velocity deficit cancelled (with the tracker, on the vertical axis only) -> geofence ->
 separation filter (the target counts as an obstacle) -> in the ring phases, the allowed
-horizontal velocity through the model-based velocity tracker (mission.tracker) ->
-success test (on the measured state) -> the predictor learns the commands.
+horizontal velocity through the model-based velocity tracker (mission.tracker), its
+command held to the geofence again -> success test (on the measured state) -> the
+predictor learns the commands.
 
 Long because the tick is one compiled function in that order, each stage feeding the
 next; the stages themselves live in their modules (game, pipeline, predict, safety).
@@ -419,9 +420,9 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
             sat3(cmd[i], kp.v_max)
 
     # Safety: geofence, then separation with the target as one more obstacle.
+    lo = np.array([kp.lo_x, kp.lo_y, kp.lo_z])
+    hi = np.array([kp.hi_x, kp.hi_y, kp.hi_z])
     if kp.geofence:
-        lo = np.array([kp.lo_x, kp.lo_y, kp.lo_z])
-        hi = np.array([kp.hi_x, kp.hi_y, kp.hi_z])
         for i in range(n):
             if active[i] and fence_clamp(spos[i], cmd[i], lo, hi, kp.fence_margin, kp.a_max,
                                            kp.tau):
@@ -472,6 +473,12 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
                 continue
             track_horizontal(trk, vp, cmd[i], pvel[i], pint[i], pfr[i], I_SPAN)
             sat3(cmd[i], kp.v_max)
+            # the geofence again: the tracker's command (v_max at times) is what PX4
+            # flies on for COM_OF_LOSS_T if the link goes now (a killed ground station
+            # once left one 2 m beyond the fence's margin)
+            if kp.geofence and fence_clamp(spos[i], cmd[i], lo, hi, kp.fence_margin,
+                                           kp.a_max, kp.tau):
+                info[I_FENCED] += 1
 
     if kp.bias_tau > 0:
         for i in range(n):

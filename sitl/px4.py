@@ -64,6 +64,51 @@ def indoor_params(ev_delay_ms: float = 0.0) -> dict[str, float]:
             "EKF2_BARO_CTRL": 0, "EKF2_RNG_CTRL": 0}
 
 
+# What each instance logs (its etc/logging/logger_topics.txt, which replaces PX4's default
+# profile): every setpoint PX4 got (the default samples them at 5-10 Hz), its estimate at
+# 100 Hz, and what Flight Review draws. (topic, minimum interval ms; 0: every message)
+LOGGED_TOPICS = (
+    ("trajectory_setpoint", 0), ("vehicle_local_position_setpoint", 0),
+    ("offboard_control_mode", 100), ("vehicle_local_position", 10),
+    ("vehicle_local_position_groundtruth", 20), ("vehicle_global_position", 200),
+    ("vehicle_gps_position", 200), ("vehicle_status", 0), ("failsafe_flags", 0),
+    ("vehicle_land_detected", 0), ("vehicle_control_mode", 0), ("actuator_armed", 0),
+    ("vehicle_command", 0), ("vehicle_command_ack", 0), ("vehicle_attitude", 20),
+    ("vehicle_attitude_setpoint", 50), ("vehicle_rates_setpoint", 20),
+    ("vehicle_angular_velocity", 20), ("vehicle_attitude_groundtruth", 20),
+    ("vehicle_thrust_setpoint", 20), ("vehicle_torque_setpoint", 20), ("actuator_motors", 100),
+    ("actuator_outputs", 100), ("battery_status", 200), ("cpuload", 0),
+    ("estimator_status", 200), ("estimator_status_flags", 100), ("estimator_innovations", 200),
+    ("sensor_combined", 100), ("home_position", 0), ("position_setpoint_triplet", 200),
+    ("vehicle_visual_odometry", 30), ("telemetry_status", 1000), ("timesync_status", 1000),
+    ("event", 0), ("input_rc", 500), ("manual_control_setpoint", 200),
+    ("vehicle_air_data", 200), ("vehicle_magnetometer", 200), ("parameter_update", 0),
+    ("hover_thrust_estimate", 100), ("logger_status", 0))
+
+
+def set_logging(folder: Path, build: Path, review: bool = True) -> None:
+    """Give an instance swarmcap's logged topics (LOGGED_TOPICS) or PX4's default profile.
+    PX4 SITL reads ./etc/logging/logger_topics.txt in the instance's folder, where `etc`
+    is a link to the build's etc it makes if there is none: for ours, `etc` is a folder
+    of links to the build's entries beside a logging folder of our own (the build, the
+    user's, is never written)."""
+    etc = folder / "etc"
+    if not review:
+        if etc.is_dir() and not etc.is_symlink():
+            shutil.rmtree(etc)  # PX4 links the build's etc again
+        return
+    if etc.is_symlink() or etc.is_file():
+        etc.unlink()
+    (etc / "logging").mkdir(parents=True, exist_ok=True)
+    for entry in (build / "etc").iterdir() if (build / "etc").is_dir() else ():
+        if entry.name != "logging" and not (etc / entry.name).exists():
+            (etc / entry.name).symlink_to(entry.resolve())
+    (etc / "logging" / "logger_topics.txt").write_text(
+        "# swarmcap px4: every setpoint PX4 got, for swarmcap report --ulog\n"
+        + "".join(f"{t} {ms} 0\n" for t, ms in LOGGED_TOPICS))  # instance 0: without
+    # one PX4 subscribes each topic's every possible instance and runs out of them
+
+
 EVP_NOISE = 0.02  # m, EKF2's lower bound on a vision position's std
 EVA_NOISE = 0.05  # rad, the same for its angles
 INDOOR_MARK = "indoor"  # in an instance folder whose parameters are a lab's
@@ -71,9 +116,11 @@ INDOOR_MARK = "indoor"  # in an instance folder whose parameters are a lab's
 
 def start_instances(build: Path, n: int, work: Path, fresh: bool = False,
                     speed_factor: float | None = None,
-                    params: dict[str, float] | None = None) -> list[subprocess.Popen]:
+                    params: dict[str, float] | None = None,
+                    review_logging: bool = True) -> list[subprocess.Popen]:
     """Start n instances, each in work/instance_i, with `params` set at boot (PX4's
-    PX4_PARAM_<NAME> variables; indoor_params() makes them a lab's); returns their
+    PX4_PARAM_<NAME> variables; indoor_params() makes them a lab's) and swarmcap's logged
+    topics (set_logging; `review_logging` False: PX4's default profile); returns their
     processes. An instance that was indoor and is now not (or the other way) starts from
     its airframe's parameters again, as with `fresh` (its logs are kept)."""
     procs = []
@@ -83,6 +130,7 @@ def start_instances(build: Path, n: int, work: Path, fresh: bool = False,
         if fresh and folder.exists():
             shutil.rmtree(folder)
         folder.mkdir(parents=True, exist_ok=True)
+        set_logging(folder, build, review_logging)
         if (folder / INDOOR_MARK).exists() != indoor:
             for f in ("parameters.bson", "parameters_backup.bson"):
                 (folder / f).unlink(missing_ok=True)

@@ -53,6 +53,7 @@ from conftest_sitl import (
 
 from gcs.analysis.standin import compare, flight_figures, sitl_tolerances
 from gcs.config import load_config
+from gcs.log.px4_review import mission_time
 from gcs.log.reader import read_recording
 
 PX4_DIR = px4_dir()
@@ -235,10 +236,14 @@ def test_a_vehicle_seen_late_is_held_out_of_the_ring_and_rejoins(px4):
     assert "c2: telemetry" in ev and "held at zero velocity" in ev, ev[-3000:]
     assert "c2: telemetry fresh again" in ev
     assert f.summary["blind_holds"] >= 1 and f.summary["blind_vehicle_ticks"] > 0
-    # PX4 flew on in Offboard, holding where the ground station stopped it
+    # PX4 flew on in Offboard, holding where the ground station stopped it: at zero
+    # velocity on its own velocity estimate, which drifts (SIH's EKF2 on GPS: ~0.1 m/s
+    # down; c2's truth came to 0.99 m in one 8 s hold), never down to the fence's floor
     held = _between(px4, f.marks["late"], f.marks["sigterm"])
+    floor = px4["config"].geofence[0][2]
     assert all(s["vehicles"][1]["armed"] and s["vehicles"][1]["mode"] == "OFFBOARD"
-               and s["vehicles"][1]["position_enu"][2] > 1.0 for s in held)
+               and s["vehicles"][1]["position_enu"][2] > floor for s in held), [
+        s["vehicles"][1] for s in held][-3:]
 
 
 def test_sigterm_lands_every_vehicle(px4):
@@ -255,6 +260,38 @@ def test_sigterm_lands_every_vehicle(px4):
     logs = f.summary["ulogs"]
     assert sorted(logs) == ["c1", "c2", "c3", "c4", "target"], logs
     assert all(paths and all(Path(x).is_file() for x in paths) for paths in logs.values())
+
+
+def test_the_flights_own_px4_logs_show_the_cut_and_the_late_link(px4, tmp_path):
+    """`swarmcap report --ulog` on the flight's own ULogs (the recording lists them)."""
+    f = _get(px4, "game")
+    rec = read_recording(f.recording)
+    assert sorted(rec.ulogs) == ["c1", "c2", "c3", "c4", "target"], rec.ulogs
+    p = subprocess.run([*SWARMCAP, "report", str(f.recording), "--out", str(tmp_path),
+                        "--ulog"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    by = {v["vehicle"]: v for v in json.loads((tmp_path / "px4.json").read_text())}
+    assert sorted(by) == ["c1", "c2", "c3", "c4", "target"], p.stderr
+    for v in by.values():
+        assert v["clock"]["method"] == "echo" and v["clock"]["residual_ms"] < 150, v["clock"]
+    c1 = by["c1"]
+    cut = float(mission_time(rec, np.array([f.marks["cut"]]))[0])
+    # the last setpoint PX4 logged (every ~0.2 s) is the cut's; Offboard lost a
+    # COM_OF_LOSS_T (1 s) later, into Land; then landed and disarmed by PX4
+    assert cut - 0.5 < c1["last_setpoint_s"] < cut + 0.2, (c1["last_setpoint_s"], cut)
+    assert 0.5 < c1["left_offboard_s"] - c1["last_setpoint_s"] < 2.0, c1
+    assert [m for t, m in c1["modes"] if t >= c1["left_offboard_s"]][0] == "LAND", c1["modes"]
+    assert c1["disarmed_s"] is not None and c1["disarmed_s"] > c1["left_offboard_s"]
+    assert "never reached PX4" in p.stdout
+    # c2, late but not cut: PX4 had a setpoint of ours at least every second
+    c2 = by["c2"]["longest_without_setpoint_s"]
+    assert c2[1] - c2[0] < 1.0, by["c2"]
+    for name in ("c3", "c4", "target"):
+        # swarmcap px4's logging: every command PX4 got is in its log (loopback: all)
+        assert by[name]["commands_logged"] > 0.97 * by[name]["commands_sent"] > 300, by[name]
+        assert by[name]["estimate_vs_truth_m"]["median"] < 1.0
+        assert by[name]["tilt_deg"]["max"] < by[name]["tilt_deg"]["limit"]
+    assert (tmp_path / "px4_timeline.png").stat().st_size > 1000
 
 
 def test_second_flight_flee_captured_then_killed_every_px4_lands_by_itself(px4):

@@ -32,7 +32,7 @@ while True:
 def _fake_build(tmp_path):
     build = tmp_path / "PX4-Autopilot" / "build" / "px4_sitl_default"
     (build / "bin").mkdir(parents=True)
-    (build / "etc").mkdir()
+    (build / "etc" / "init.d-posix").mkdir(parents=True)
     px4 = build / "bin" / "px4"
     px4.write_text(FAKE_PX4.format(python=sys.executable))
     px4.chmod(px4.stat().st_mode | stat.S_IEXEC)
@@ -66,8 +66,18 @@ def test_instances_start_in_their_folders_and_stop_by_pid(tmp_path):
                                    "PX4_SIMULATOR": "sihsim", "PX4_SIM_SPEED_FACTOR": "2"}
         pids = [int(x) for x in (work / "pids").read_text().split()]
         assert pids == [p.pid for p in procs]
+        # each logs every setpoint PX4 got: its own etc, the build's entries linked in
+        etc = work / "instance_0" / "etc"
+        assert not etc.is_symlink() and (etc / "init.d-posix").resolve() == (
+            build / "etc" / "init.d-posix").resolve()
+        topics = (etc / "logging" / "logger_topics.txt").read_text()
+        assert "\ntrajectory_setpoint 0 0\n" in topics and "vehicle_local_position 10 0" in topics
+        assert not (build / "etc" / "logging").exists()  # the user's build is not written
     finally:
         stop_instances(procs)
+    # PX4's default profile again: the instance's own etc goes (PX4 links the build's)
+    start_instances(build, 1, work, review_logging=False)[0].kill()
+    assert not (work / "instance_0" / "etc").exists()
     assert all(p.poll() is not None for p in procs)
     assert all((work / f"instance_{i}" / "stopped").read_text() == "SIGINT" for i in range(3))
 

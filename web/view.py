@@ -53,6 +53,7 @@ COMMANDS = (("start", "start"), ("hold all", "hold_all"), ("resume", "resume"),
             ("land all", "land_all"), ("return all", "return_all"))
 SPEEDS = ("0.25", "0.5", "1", "2", "4", "8")
 DROP_REPORT_PERIOD = 2.0  # s between two reports of dropped messages
+OWN_COLOUR = (255, 140, 0)  # a replay's vehicle estimates from their own ULogs
 # the panel's folders, top to bottom (per-client folders take their place by order)
 ORDER = {"Mission": 1, "Vehicles": 2, "Controls": 3, "Timeline": 3, "Status": 4,
          "Parameters": 5, "Distance to target": 6}
@@ -289,6 +290,12 @@ class LiveView:
                                             point_shape="diamond")
         self._pred_h = sc.add_point_cloud("/predicted", np.zeros((0, 3)), (255, 0, 200),
                                           point_size=0.15, point_shape="circle")
+        self._own_h = self._own_trail_h = None
+        if getattr(self.timeline, "px4", None):  # a replay with the vehicles' own logs
+            self._own_h = sc.add_point_cloud("/px4_estimate", np.zeros((0, 3)), OWN_COLOUR,
+                                             point_size=0.14, point_shape="square")
+            self._own_trail_h = sc.add_line_segments("/px4_trails", empty, OWN_COLOUR,
+                                                     thickness=1.0, thickness_units="screen")
         self._set_ring(self.setup.r_l, self.setup.r_x)
 
     def _set_ring(self, r_l: float, r_x: float) -> None:
@@ -566,6 +573,14 @@ class LiveView:
         if segs:
             self._trail_h.points = np.concatenate(segs).astype(np.float32)
             self._trail_h.colors = np.concatenate(cols)
+        if self._own_h is not None and fresh:
+            own = self.timeline.own_estimate()
+            self._own_h.points = own[np.isfinite(own).all(axis=1)].astype(np.float32)
+            lines = [scene.trail_segments(self.timeline.own_trail(j, self.trail_seconds),
+                                          OWN_COLOUR)[0] for j in range(len(own))]
+            lines = [x for x in lines if len(x)]
+            self._own_trail_h.points = (np.concatenate(lines).astype(np.float32) if lines
+                                        else np.zeros((0, 2, 3), np.float32))
         if r is None or not fresh:
             return
         self._last_k = r.k

@@ -28,7 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+from gcs.analysis.fit_ulog import ulog_windows
 from gcs.log.reader import Recording, read_recording
+from gcs.log.ulog import is_ulog, read_ulog
 from mission.vehicle import VehicleParams
 from mission.vehicle_fit import (
     FIT_HORIZONTAL,
@@ -135,12 +137,17 @@ def fit_recordings(paths, base: VehicleParams | None = None, window: float = 3.0
                    hop: float = 1.5, warm: float = 3.0, vehicles: list[str] | None = None,
                    horizontal=FIT_HORIZONTAL, vertical=FIT_VERTICAL,
                    stride: int = 1) -> FitReport:
-    """Fit the model to the recordings at `paths` (RecordingError if one is not one;
-    ValueError if they hold no window to fit)."""
+    """Fit the model to the recordings or PX4 ULogs at `paths` (RecordingError or
+    UlogError if one is neither; ValueError if they hold no window to fit)."""
     base = base if base is not None else VehicleParams()
     wins: list[Window] = []
     used: list[str] = []
     for p in paths:
+        if is_ulog(p):  # a vehicle's own log: its setpoints and velocities, no link
+            w = ulog_windows(read_ulog(p), window, hop, warm)
+            wins += w
+            used += [Path(p).stem] if w else []
+            continue
         rec = read_recording(p)
         names = vehicles if vehicles is not None else None
         if names is not None:
@@ -166,7 +173,7 @@ def _unit(name: str) -> str:
 
 def format_report(r: FitReport) -> str:
     """The fit per axis, as the terminal shows it."""
-    lines = [f"fit of the vehicle model to {len(r.files)} recording(s): {r.windows} windows "
+    lines = [f"fit of the vehicle model to {len(r.files)} flight(s): {r.windows} windows "
              f"of {r.window:g} s (after {r.warm:g} s warm-up) from {', '.join(r.vehicles)}"]
     lines.append("")
     lines.append("velocity RMS error, open loop over each window (m/s)")

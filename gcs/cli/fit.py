@@ -1,7 +1,7 @@
-"""`swarmcap fit FLIGHT.mcap... [--out vehicle.toml]`: the vehicle model fitted to recorded
-flights (real vehicles or SITL), printed per axis; `--out` writes the [vehicle] table that
-`swarmcap sim / sitl --vehicle FILE` fly. Bad arguments and unreadable files are refused
-in one line (exit 2)."""
+"""`swarmcap fit FLIGHT.mcap|LOG.ulg... [--out vehicle.toml]`: the vehicle model fitted to
+recorded flights (real vehicles or SITL) or to PX4's own logs, printed per axis; `--out`
+writes the [vehicle] table that `swarmcap sim / sitl --vehicle FILE` fly. Bad arguments and
+unreadable files are refused in one line (exit 2)."""
 
 from __future__ import annotations
 
@@ -14,8 +14,10 @@ __all__ = ["add_fit_arguments", "main_fit"]
 
 
 def add_fit_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("files", nargs="+", metavar="FLIGHT.mcap",
-                   help="recordings (swarmcap sim / fly --record)")
+    p.add_argument("files", nargs="+", metavar="FLIGHT.mcap|LOG.ulg",
+                   help="recordings (swarmcap sim / fly --record) or PX4 ULogs (PX4's own "
+                        "setpoints and velocities, any flight flown on velocity setpoints "
+                        "in Offboard)")
     p.add_argument("--out", metavar="VEHICLE.toml", default=None,
                    help="write the fitted model as a [vehicle] table")
     p.add_argument("--base", metavar="VEHICLE.toml", default=None,
@@ -35,6 +37,7 @@ def main_fit(args: argparse.Namespace) -> int:
     from gcs.analysis.fit import fit_recordings, format_report, write_vehicle_toml
     from gcs.config import ConfigError, load_vehicle
     from gcs.log.reader import RecordingError
+    from gcs.log.ulog import UlogError
 
     for name in ("window", "hop"):
         v = getattr(args, name)
@@ -50,7 +53,7 @@ def main_fit(args: argparse.Namespace) -> int:
         base = load_vehicle(args.base) if args.base else None
         report = fit_recordings(args.files, base, args.window, args.hop, args.warm,
                                 args.vehicles)
-    except (RecordingError, ConfigError, ValueError) as e:
+    except (RecordingError, UlogError, ConfigError, ValueError) as e:
         print(f"swarmcap fit: {e}", file=sys.stderr)
         return 2
     if args.json:

@@ -26,6 +26,10 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
                    help="start this many seconds into the recording")
     p.add_argument("--duration", type=float, default=None,
                    help="stop serving after this many seconds (default: until Ctrl-C)")
+    p.add_argument("--ulog", metavar="FILE|DIR", nargs="*", default=None,
+                   help="the vehicles' own PX4 logs: each vehicle's own estimate drawn "
+                        "(orange squares) beside what the ground station saw; with no FILE, "
+                        "those the recording lists")
     add_token_argument(p)
 
 
@@ -50,6 +54,19 @@ def main_replay(args: argparse.Namespace) -> int:
         print(f"swarmcap replay: {bad}", file=sys.stderr)
         return 2
 
+    px4 = None
+    if args.ulog is not None:
+        from gcs.log.px4_report import own_estimates
+
+        sources = args.ulog or [p for paths in rec.ulogs.values() for p in paths]
+        if not sources:
+            print(f"swarmcap replay: {args.file}: --ulog without files, and the recording "
+                  "lists no ULog", file=sys.stderr)
+        else:
+            px4 = own_estimates(rec, sources, lambda s: print(f"swarmcap replay: {_line(s)}",
+                                                             file=sys.stderr))
+            print(f"PX4's own estimates of {', '.join(px4) or 'no vehicle'} (orange)")
+
     async def run() -> None:
         task = asyncio.current_task()
         loop = asyncio.get_running_loop()
@@ -58,7 +75,7 @@ def main_replay(args: argparse.Namespace) -> int:
         print("Ctrl-C to stop", flush=True)
         with contextlib.suppress(asyncio.CancelledError):
             await serve(rec, args.host, args.port, args.speed, args.start, args.duration,
-                        log=lambda s: print(s, flush=True), token=args.token)
+                        log=lambda s: print(s, flush=True), token=args.token, px4=px4)
 
     asyncio.run(run())
     return 0
@@ -73,13 +90,19 @@ def add_report_arguments(p: argparse.ArgumentParser) -> None:
                         "it); with several files, the comparison and, in DIR/<stem>-report/, "
                         "each report (default: comparison-report/ next to the first file, "
                         "each report next to its file)")
+    p.add_argument("--ulog", metavar="FILE|DIR", nargs="*", default=None,
+                   help="the vehicles' own PX4 logs (ULog files, or folders of them) beside "
+                        "the recording: each matched to its vehicle by MAV_SYS_ID, aligned "
+                        "by the commands' echo, reviewed (px4_*.png, px4.json, a section "
+                        "of report.md); with no FILE, those the recording lists (a flight "
+                        "on swarmcap px4)")
 
 
 def _line(x) -> str:
     return " ".join(str(x).split())
 
 
-def _one_report(src: Path, out: Path):
+def _one_report(src: Path, out: Path, ulog: list[str] | None = None):
     """Write the report of one recording; (rec, metrics), or None after a one-line error."""
     from gcs.log.markdown import fmt as _f
     from gcs.log.markdown import write_report
@@ -107,6 +130,22 @@ def _one_report(src: Path, out: Path):
     model = _model_section(rec, out)
     if model is not None:
         paths.insert(-2, model[0])
+    px4_lines = []
+    if ulog is not None:
+        from gcs.log.px4_report import px4_section
+
+        sources = ulog or [p for paths_ in rec.ulogs.values() for p in paths_]
+        if not sources:
+            why = f"{src}: --ulog without files, and the recording lists no ULog"
+            print(f"swarmcap report: {why} (flown without swarmcap px4?)", file=sys.stderr)
+        else:
+            try:
+                more, px4_lines = px4_section(rec, out, sources, lambda s: print(
+                    f"swarmcap report: {_line(s)}", file=sys.stderr))
+            except OSError as e:
+                print(f"swarmcap report: cannot write {out}: {e.strerror or e}", file=sys.stderr)
+                more = []
+            paths[-2:-2] = more
     for p in paths:
         print(p)
     lo = m["loop"]
@@ -123,6 +162,8 @@ def _one_report(src: Path, out: Path):
     if model is not None:
         print(f"vehicle model against the flight ({model[1]} windows): RMS east/north/up "
               + " / ".join(f"{x:.3f}" for x in model[2]) + " m/s")
+    for line in px4_lines:
+        print(f"PX4 {line}")
     return rec, m
 
 
@@ -131,6 +172,10 @@ def main_report(args: argparse.Namespace) -> int:
 
     files = [Path(f) for f in args.files]
     several = len(files) > 1
+    if several and args.ulog is not None:
+        print("swarmcap report: --ulog: one recording at a time (its vehicles' logs)",
+              file=sys.stderr)
+        return 2
     done = []
     used: set[str] = set()
     for src in files:
@@ -143,7 +188,7 @@ def main_report(args: argparse.Namespace) -> int:
                 name, k = f"{src.stem}-{k}-report", k + 1
             used.add(name)
             out = Path(args.out) / name
-        r = _one_report(src, out)
+        r = _one_report(src, out, args.ulog)
         if r is not None:
             done.append(r)
     failed = len(files) - len(done)

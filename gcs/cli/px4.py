@@ -76,6 +76,10 @@ def add_px4_arguments(p: argparse.ArgumentParser) -> None:
                    help="write the vehicles' true state (SIH's, from its display link) twice "
                         "a second, the JSON lines of `swarmcap sitl --states`")
     add_indoor_arguments(p, "SIH's true poses")
+    p.add_argument("--px4-logging", choices=("review", "default"), default="review",
+                   help="what each instance logs: review (default: every setpoint PX4 got, "
+                        "its estimate at 100 Hz and what Flight Review draws, for swarmcap "
+                        "report --ulog and fit) or PX4's default profile (setpoints at 5 Hz)")
     p.add_argument("--qgc", action="store_true",
                    help="keep each instance's QGroundControl link (18570 + i -> 14550) "
                         "streaming; by default it is stopped, with the camera and gimbal "
@@ -132,7 +136,8 @@ def main_px4(args: argparse.Namespace) -> int:
     work = Path(args.work)
     started = time.time()
     procs = start_instances(build, args.vehicles, work, args.fresh, args.speed_factor,
-                            indoor_params(ev_delay) if args.indoor else None)
+                            indoor_params(ev_delay) if args.indoor else None,
+                            review_logging=args.px4_logging == "review")
     write_config(Path(args.config_out), args.vehicles, args.spacing, relayed=relayed,
                  work=work, mocap=mocap_table(args, ev_delay))
     stop = threading.Event()

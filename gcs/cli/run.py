@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import signal
 import sys
 import time
@@ -114,6 +115,8 @@ async def fly(cfg: GcsConfig, opts: FlyOptions = FlyOptions(), log=print) -> dic
                 nonlocal rec
                 if fusion is not None:
                     fusion.on_frame = None
+                if logs := ulogs(cfg, started):  # PX4 opened them at arming
+                    recorder.metadata("ulogs", {k: json.dumps(v) for k, v in logs.items()})
                 rec = recorder.close()
                 if rec["error"]:
                     print(f"recording: {rec['error']}", file=sys.stderr, flush=True)

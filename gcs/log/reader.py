@@ -76,6 +76,8 @@ class Recording:
     problem: str = ""  # what stopped the reading, when truncated
     link_rtt: np.ndarray | None = None  # (K, V) s, each link's measured round trip (NaN:
     # not recorded; recordings before TIMESYNC round trips)
+    position_ned: np.ndarray | None = None  # (K, V, 3) PX4's local NED as received
+    ulogs: dict[str, list[str]] = field(default_factory=dict)  # each vehicle's PX4 logs
 
     @property
     def names(self) -> list[str]:
@@ -165,6 +167,7 @@ def _read(path: Path, fp) -> Recording:
     topics: dict[int, str] = {}
     ticks: dict[int, dict] = {}
     events, event_wall, mocap = [], [], []
+    ulogs: dict[str, list[str]] = {}
     truncated, problem = True, "no footer"
     try:
         for rec in StreamReader(fp, skip_magic=False).records:
@@ -189,6 +192,8 @@ def _read(path: Path, fp) -> Recording:
                     meta = dict(rec.metadata)
                 elif rec.name == "config":
                     conf = dict(rec.metadata)
+                elif rec.name == "ulogs":
+                    ulogs = {k: json.loads(v) for k, v in rec.metadata.items()}
             elif isinstance(rec, Footer):
                 truncated, problem = False, ""
     except Exception as e:  # noqa: BLE001 (any damage past the cut: report what was read)
@@ -208,8 +213,10 @@ def _read(path: Path, fp) -> Recording:
         raise RecordingError(f"{path}: a swarmcap recording without control ticks "
                              f"(missing {', '.join(missing) or 'every tick'})")
     try:
-        return _assemble(path, meta, conf, captures, target, rows, events, event_wall, mocap,
-                         truncated, problem)
+        out = _assemble(path, meta, conf, captures, target, rows, events, event_wall, mocap,
+                        truncated, problem)
+        out.ulogs = ulogs
+        return out
     except (KeyError, TypeError, ValueError, IndexError) as e:
         raise RecordingError(f"{path}: a swarmcap recording this version cannot read "
                              f"(schema {meta.get('schema_version', '?')}: "
@@ -266,6 +273,8 @@ def _assemble(path, meta, conf, captures, target, rows, events, event_wall, moca
                           float).reshape(k, v),
         link_rtt=np.array([[_num(x.get("link_rtt")) for x in r] for r in raw],
                           float).reshape(k, v),
+        position_ned=np.array([[_xyz(x.get("position_ned")) for x in r] for r in raw],
+                              float).reshape(k, v, 3),
         centre=np.array([_xyz(m["centre"]) for m in mi], float).reshape(k, 3),
         ring_angle=np.array([_num(m["ring_angle"]) for m in mi], float),
         r_l=np.array([m["r_l"] for m in mi], float), r_x=np.array([m["r_x"] for m in mi],

@@ -95,6 +95,11 @@ class Recorder(Observer):
         `rejected` the names rejected as outliers (the mocap thread calls this)."""
         self._send(("mocap", frame_time, bodies, raw or {}, tuple(rejected)))
 
+    def metadata(self, name: str, values: dict[str, str]) -> None:
+        """A named MCAP metadata record (e.g. "ulogs": each vehicle's PX4 logs, known only
+        at the flight's end)."""
+        self._send(("metadata", name, dict(values)))
+
     def _send(self, item) -> None:
         data = _dumps(item)
         with self._lock:

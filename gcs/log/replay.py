@@ -4,7 +4,9 @@
 hands the view (or any observer) the tick record of that moment, rebuilt from the
 recording, so the view draws a replay with the same code that draws a live flight; the
 view sees the replay as its `timeline` and shows play / pause, speed and a time slider
-instead of the operator's controls. `serve` runs it for `swarmcap replay`.
+instead of the operator's controls. `serve` runs it for `swarmcap replay`. With the
+vehicles' ULogs (`px4`, from gcs.log.px4_report.own_estimates) the view also draws each
+vehicle's own estimate, as PX4 had it, beside what the ground station saw.
 """
 
 from __future__ import annotations
@@ -24,10 +26,13 @@ __all__ = ["Replay", "serve"]
 class Replay:
     """A recording with a cursor; `seek(t)` moves it, `advance(wall_dt)` plays."""
 
-    def __init__(self, rec: Recording, speed: float = 1.0, observer=None) -> None:
+    def __init__(self, rec: Recording, speed: float = 1.0, observer=None,
+                 px4: dict[str, tuple[np.ndarray, np.ndarray]] | None = None) -> None:
         if not len(rec):
             raise RecordingError(f"{rec.path}: no control ticks to replay")
         self.rec = rec
+        # each vehicle's own estimate from its ULog: {name: (mission s (T,), world (T, 3))}
+        self.px4 = px4 or {}
         self.observer = observer  # gets on_tick(record) at every move of the cursor
         self.playing = True
         self.speed = speed
@@ -118,6 +123,28 @@ class Replay:
         step = max(1, len(pts) // 50)
         return pts[::-1][::step][::-1]
 
+    def own_estimate(self) -> np.ndarray:
+        """(V, 3) each vehicle's own estimate (its ULog) at the cursor; NaN without one."""
+        t = self.rec.t[self.index]
+        out = np.full((len(self.rec.names), 3), np.nan)
+        for j, name in enumerate(self.rec.names):
+            if name in self.px4:
+                tt, p = self.px4[name]
+                if len(tt) and tt[0] <= t <= tt[-1]:
+                    i = min(int(np.searchsorted(tt, t)), len(tt) - 1)
+                    out[j] = p[i]
+        return out
+
+    def own_trail(self, j: int, seconds: float) -> np.ndarray:
+        """Vehicle j's own estimate over the `seconds` before the cursor."""
+        name = self.rec.names[j]
+        if name not in self.px4:
+            return np.zeros((0, 3))
+        tt, p = self.px4[name]
+        t = self.rec.t[self.index]
+        sel = p[(tt >= t - seconds) & (tt <= t)]
+        return sel[::max(1, len(sel) // 50)]
+
     def plot_window(self, seconds: float) -> tuple[np.ndarray, np.ndarray]:
         """(t, distance to the target per capture UAV) over `seconds` before the cursor."""
         r = self.rec
@@ -129,11 +156,12 @@ class Replay:
 
 
 async def serve(rec: Recording, host: str, port: int, speed: float = 1.0, start: float = 0.0,
-                duration: float | None = None, log=print, token: str | None = None):
+                duration: float | None = None, log=print, token: str | None = None,
+                px4: dict | None = None):
     """Serve the replay until cancelled (or for `duration` s of wall time)."""
     from web.view import LiveView
 
-    replay = Replay(rec, speed)
+    replay = Replay(rec, speed, px4=px4)
     view = LiveView(replay.view_setup(), timeline=replay, host=host, port=port, token=token)
     replay.observer = view
     view.on_tick(replay.record)

@@ -175,6 +175,9 @@ class McapWriter:
         finally:
             self._fp.close()
 
+    def _write_metadata(self, name: str, values: dict[str, str]) -> None:
+        self._w.add_metadata(name, {str(k): str(v) for k, v in values.items()})
+
     def _put(self, topic: str, ns: int, msg: dict) -> None:
         self._w.add_message(self._ids[topic], log_time=ns, publish_time=ns,
                             data=_encode(msg))
