@@ -240,11 +240,17 @@ def assert_safe_ending(states: list[dict], config) -> None:
     assert worst <= 0.0, f"left the geofence by {worst:.2f} m beyond its margin"
 
 
-def warm_up_numba() -> None:
+def warm_up_numba(wait: bool = True) -> None:
     """Compile (or load) the mission step, the target's strategy and the vehicle model
     here once, so that numba's cache serves the ground stations and vehicles started by a
-    test instead of each compiling them."""
+    test instead of each compiling them (after the session's own warm-up, conftest.py,
+    unless `wait` is False: that process itself)."""
     import numpy as np
+
+    if wait:
+        from conftest import wait_for_warm_up
+
+        wait_for_warm_up()
 
     from gcs.cli.run import sim_layout
     from mission.evader import evader_command, initial_state, target_kernel, waypoint_array

@@ -263,15 +263,18 @@ def test_sigterm_lands_every_vehicle(px4):
 
 
 def test_the_flights_own_px4_logs_show_the_cut_and_the_late_link(px4, tmp_path):
-    """`swarmcap report --ulog` on the flight's own ULogs (the recording lists them)."""
+    """The PX4 section of `swarmcap report --ulog` (tests/test_px4_review.py runs the
+    command) on the flight's own ULogs, as the recording lists them."""
+    from gcs.log.px4_report import px4_section
+
     f = _get(px4, "game")
     rec = read_recording(f.recording)
     assert sorted(rec.ulogs) == ["c1", "c2", "c3", "c4", "target"], rec.ulogs
-    p = subprocess.run([*SWARMCAP, "report", str(f.recording), "--out", str(tmp_path),
-                        "--ulog"], capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stderr[-2000:]
+    said: list[str] = []
+    _, lines = px4_section(rec, tmp_path, [p for v in rec.ulogs.values() for p in v],
+                           said.append)
     by = {v["vehicle"]: v for v in json.loads((tmp_path / "px4.json").read_text())}
-    assert sorted(by) == ["c1", "c2", "c3", "c4", "target"], p.stderr
+    assert sorted(by) == ["c1", "c2", "c3", "c4", "target"], said
     for v in by.values():
         assert v["clock"]["method"] == "echo" and v["clock"]["residual_ms"] < 150, v["clock"]
     c1 = by["c1"]
@@ -282,7 +285,7 @@ def test_the_flights_own_px4_logs_show_the_cut_and_the_late_link(px4, tmp_path):
     assert 0.5 < c1["left_offboard_s"] - c1["last_setpoint_s"] < 2.0, c1
     assert [m for t, m in c1["modes"] if t >= c1["left_offboard_s"]][0] == "LAND", c1["modes"]
     assert c1["disarmed_s"] is not None and c1["disarmed_s"] > c1["left_offboard_s"]
-    assert "never reached PX4" in p.stdout
+    assert "never reached PX4" in lines[0] and lines[0].startswith("c1"), lines
     # c2, late but not cut: PX4 had a setpoint of ours at least every second
     c2 = by["c2"]["longest_without_setpoint_s"]
     assert c2[1] - c2[0] < 1.0, by["c2"]
