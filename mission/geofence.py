@@ -3,6 +3,7 @@
 A command component v towards a wall is limited so that the vehicle's stopping distance,
 v tau (its response lag) + v^2 / (2 a) (braking), fits in the room left to the held edge
 `margin` inside the box; a vehicle that would leave the box stops there instead.
+`hold_safe_clamp` bounds a command by what PX4 does with it when the link is lost.
 """
 
 from __future__ import annotations
@@ -45,6 +46,35 @@ def fence_clamp(x, v, lo, hi, margin, a_max, tau):
         elif room_lo < 0 and v[a] < -room_lo:
             v[a] = min(-room_lo, 1.0)
             changed = True
+    return changed
+
+
+# A command PX4 may be left holding: with the link lost (or the ground station killed)
+# PX4 flies the last setpoint for COM_OF_LOSS_T (PX4's default 1 s, which --set-params
+# keeps), then its Land mode brakes at ~1.4 m/s^2 (measured on PX4 SIH: a 5 m/s tracker
+# command 4.6 m from the held edge took a vehicle 2.1 m past the fence's outer margin).
+LINK_LOSS_HOLD = 1.0  # s
+LINK_LOSS_DECEL = 1.4  # m/s^2
+
+
+@njit(cache=True)
+def hold_safe_clamp(x, v, lo, hi, margin):
+    """Clamp v's horizontal components so that PX4 holding it through a link loss
+    (LINK_LOSS_HOLD s, then braking at LINK_LOSS_DECEL) stops inside the box grown by
+    `margin` (2 margin beyond the held edge); True if it changed. (Vertically Land goes
+    down and brakes harder: fence_clamp's bound holds there.)"""
+    changed = False
+    for a in range(2):
+        if v[a] > 0:
+            lim = stopping_speed(hi[a] + margin - x[a], LINK_LOSS_DECEL, LINK_LOSS_HOLD)
+            if v[a] > lim:
+                v[a] = lim
+                changed = True
+        elif v[a] < 0:
+            lim = stopping_speed(x[a] - (lo[a] - margin), LINK_LOSS_DECEL, LINK_LOSS_HOLD)
+            if -v[a] > lim:
+                v[a] = -lim
+                changed = True
     return changed
 
 

@@ -41,7 +41,7 @@ from mission.capture import (
 )
 from mission.direct import Direct
 from mission.game import KRYLOV, iterative_batch, riccati_batch, shift_grid_kernel
-from mission.geofence import fence_clamp
+from mission.geofence import fence_clamp, hold_safe_clamp
 from mission.params import MissionParams
 from mission.pipeline import (
     approach_kernel,
@@ -424,8 +424,9 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
     hi = np.array([kp.hi_x, kp.hi_y, kp.hi_z])
     if kp.geofence:
         for i in range(n):
-            if active[i] and fence_clamp(spos[i], cmd[i], lo, hi, kp.fence_margin, kp.a_max,
-                                           kp.tau):
+            if active[i] and (
+                    fence_clamp(spos[i], cmd[i], lo, hi, kp.fence_margin, kp.a_max, kp.tau)
+                    | hold_safe_clamp(spos[i], cmd[i], lo, hi, kp.fence_margin)):
                 info[I_FENCED] += 1
     if kp.separation_filter and n_active > 0:
         allp = np.empty((n + 1, 3))
@@ -474,10 +475,11 @@ def step_kernel(kp, vp, t, pos, vel, active, tpos, tvel, target_known, phase, as
             track_horizontal(trk, vp, cmd[i], pvel[i], pint[i], pfr[i], I_SPAN)
             sat3(cmd[i], kp.v_max)
             # the geofence again: the tracker's command (v_max at times) is what PX4
-            # flies on for COM_OF_LOSS_T if the link goes now (a killed ground station
-            # once left one 2 m beyond the fence's margin)
-            if kp.geofence and fence_clamp(spos[i], cmd[i], lo, hi, kp.fence_margin,
-                                           kp.a_max, kp.tau):
+            # flies on for COM_OF_LOSS_T if the link goes now, then brakes gently (a
+            # killed ground station left one 2.1 m beyond the fence's margin)
+            if kp.geofence and (
+                    fence_clamp(spos[i], cmd[i], lo, hi, kp.fence_margin, kp.a_max, kp.tau)
+                    | hold_safe_clamp(spos[i], cmd[i], lo, hi, kp.fence_margin)):
                 info[I_FENCED] += 1
 
     if kp.bias_tau > 0:

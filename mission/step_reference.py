@@ -16,6 +16,7 @@ import numpy as np
 from mission.capture import CAPTURED, PIPELINE, PURSUIT
 from mission.game import shift_grid
 from mission.game_reference import iterative_numpy, riccati_numpy
+from mission.geofence import LINK_LOSS_DECEL, LINK_LOSS_HOLD
 from mission.params import MissionParams
 from mission.safety_reference import separation_filter_numpy
 
@@ -151,6 +152,11 @@ class ReferenceStep:
             fenced = np.clip(cmd, -down, up)
             fenced = np.where(pos > hi, np.minimum(fenced, np.maximum(hi - pos, -1.0)), fenced)
             fenced = np.where(pos < lo, np.maximum(fenced, np.minimum(lo - pos, 1.0)), fenced)
+            # what PX4 does with a command it holds through a link loss (geofence.py)
+            lo, hi = lo - 2 * s.fence_margin, hi + 2 * s.fence_margin
+            held = np.clip(fenced, -_stopping_speed(pos - lo, LINK_LOSS_DECEL, LINK_LOSS_HOLD),
+                           _stopping_speed(hi - pos, LINK_LOSS_DECEL, LINK_LOSS_HOLD))
+            fenced[:, :2] = held[:, :2]
             cmd = np.where(active[:, None], fenced, cmd)
         if s.separation_filter:
             allp = np.vstack([pos, tpos])

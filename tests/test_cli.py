@@ -120,3 +120,20 @@ def test_the_operator_console_runs_each_command_and_says_when_one_fails(monkeypa
     assert flight.calls == ["hold", "kill True", "land"]
     out = capsys.readouterr().out
     assert "hold all: RuntimeError: c2 refused hold" in out and "kill cancelled" in out
+
+
+def test_logs_refuses_bad_arguments_and_names_vehicles_not_found(tmp_path, capsys):
+    """`swarmcap logs` (downloading PX4's logs; the PX4 tier downloads one): each refusal
+    in one line, exit 2, nothing sent to any vehicle."""
+    from gcs.cli.px4 import write_config
+
+    cfg = tmp_path / "swarm.toml"
+    write_config(cfg, 2, 2.0)
+    for argv, words in ((["--last", "0"], "--last 0: must be >= 1"),
+                        (["--vehicles", "c9"], "no vehicle c9"),
+                        (["--timeout", "1"], "not found within 1 s")):
+        assert main(["logs", str(cfg), "--out", str(tmp_path / "logs"), *argv]) == 2
+        err = capsys.readouterr().err
+        assert words in err and len(err.strip().splitlines()) == 1, err
+    assert main(["logs", str(tmp_path / "none.toml")]) == 2
+    assert "none.toml" in capsys.readouterr().err

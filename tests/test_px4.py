@@ -121,6 +121,10 @@ def px4(tmp_path_factory):
         standin = pool.submit(_standin, tmp_path_factory.mktemp("standin"))
         out["flee_landed"] = wait_for(lambda: all_on_ground(swarm.states), 90)
         out["flee"].marks["landed"] = time.time()
+        # landed: c3's log of the flight, downloaded over MAVLink as from a real vehicle
+        out["logs"] = subprocess.run(
+            [*SWARMCAP, "logs", str(swarm.cfg), "--out", str(tmp / "logs"), "--vehicles",
+             "c3", "--timeout", "20"], capture_output=True, text=True, timeout=180)
     except Exception as e:  # noqa: BLE001 (each test reports what it lacks)
         out["error"] = e
     finally:
@@ -314,6 +318,22 @@ def test_second_flight_flee_captured_then_killed_every_px4_lands_by_itself(px4):
     top = px4["config"].geofence[1][2]
     assert max(v["position_enu"][2] for s in after for v in s["vehicles"]) <= top
     assert_safe_ending(after, px4["config"])
+
+
+def test_a_landed_vehicles_log_downloads_over_mavlink_and_is_the_flights(px4):
+    p = px4.get("logs")
+    assert p is not None, px4.get("error")
+    assert p.returncode == 0, p.stderr[-2000:]
+    got = sorted((px4["swarm"].tmp / "logs" / "c3").glob("*.ulg"))
+    assert len(got) == 1, p.stdout
+    from gcs.log.px4_review import align
+    from gcs.log.ulog import read_ulog
+
+    # the newest log is the flee flight's: its commands are in it
+    log = read_ulog(got[0])
+    assert log.sysid == 3 and not log.truncated
+    al, why = align(read_recording(_get(px4, "flee").recording), 2, log)
+    assert al is not None and al.method == "echo" and al.matched > 100, why
 
 
 def test_the_harness_stops_every_instance_on_sigterm(px4):

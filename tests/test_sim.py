@@ -108,14 +108,16 @@ def test_a_target_fleeing_from_the_rings_centre_does_not_set_it_into_a_limit_cyc
     the ring's asymmetry: its acceleration dithers at ~1.3 Hz. Fed forward whole, the
     dither set the ring into a limit cycle (the ground station's flights: 0.13 m); fed
     forward only as far as it persists (accel_coherence), the ring holds (0.08 m; the
-    worst of seeds 3000-3015). Seed 3000: the target ends pressed against its box's
-    ceiling, with 50 Hz telemetry."""
+    worst of seeds 3000-3029). Seed 3011, with 50 Hz telemetry: 0.078 m against 0.164
+    m fed forward whole. (Seed 3000, the target pressed against its box's ceiling, was
+    the example until the link-loss bound on commands near the fence, mission.geofence,
+    damped the cycle there too: 0.019 m.)"""
     opt = SimOptions(hold=80.0, telemetry_rate=50.0)
     now = run_episode(variant_params("swarmcap", {"target": {"strategy": "flee"}}), 4,
-                      3000, opt)
+                      3011, opt)
     whole = run_episode(variant_params("swarmcap", {"target": {"strategy": "flee"},
                                                     "pipeline": {"accel_coherence": 0.0}}),
-                        4, 3000, opt)
+                        4, 3011, opt)
     assert now.success and whole.success
     assert now.ring_wobble < 0.1 and whole.ring_wobble > 0.12, (now.ring_wobble,
                                                                  whole.ring_wobble)
@@ -146,7 +148,10 @@ def test_swarmcap_captures_a_target_that_keeps_running(strategy):
     assert all(r.success for r in res), [r.fail_reason for r in res]
     assert all(r.collisions == 0 and r.capture_time < 15.0 for r in res)
     old = variant_params("swarmcap-recorded", {"target": {"strategy": strategy}})
-    assert sum(run_episode(old, 4, s).success for s in range(8)) < 8
+    if strategy != "straight":  # straight (bouncing off the box) the old one now captures
+        # too, 24 of 24 seeds: near the fence the link-loss bound (mission.geofence) damps
+        # its ringing (flee 1 of 24, random 20 of 24)
+        assert sum(run_episode(old, 4, s).success for s in range(8)) < 8
 
 
 def test_the_ring_is_held_steady_after_the_capture():

@@ -21,6 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
     from gcs.cli.fit import add_fit_arguments
     from gcs.cli.flight import add_fly_arguments, add_sim_arguments
     from gcs.cli.log import add_replay_arguments, add_report_arguments
+    from gcs.cli.logs import add_logs_arguments as _logs_arguments
     from gcs.cli.px4 import add_px4_arguments
     from gcs.cli.sitl import add_arguments as add_sitl_arguments
 
@@ -46,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
         ("report", "metrics, plots and a summary of a recorded flight (several: compared)",
          add_report_arguments,
          _lazy("gcs.cli.log", "main_report")),
+        ("logs", "download each vehicle's PX4 logs (ULog) over MAVLink, after landing",
+         _logs_arguments, _lazy("gcs.cli.logs", "main_logs")),
         ("fit", "fit the vehicle model to recorded flights (--out vehicle.toml)",
          add_fit_arguments, _lazy("gcs.cli.fit", "main_fit")),
         ("bench", "time one full mission step, numba vs plain numpy", add_bench_arguments,
