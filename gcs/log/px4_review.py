@@ -277,10 +277,13 @@ def review(rec: Recording, name: str, log: Px4Log, al: Alignment) -> VehicleRevi
         i = int(np.argmax(np.diff(stops)))
         gap = (float(stops[i]), float(stops[i + 1]))
     modes = at(log.modes)
-    left = None
-    if len(to):
-        after = [(t, m) for t, m in modes if t > to[0] and m != "OFFBOARD"]
-        left = after[0][0] if after else None
+    left, offboard = None, False  # the first change out of Offboard once it flew ours
+    for t, m in modes:
+        if m == "OFFBOARD":
+            offboard = True
+        elif offboard and len(to) and t > to[0]:
+            left = t
+            break
     disarmed = next((float(tm(t)) for t, a in log.armed if not a and t > log.start), None)
     out = VehicleReview(name, log, al, ours, rec.t[sent], rec.command[sent, j], gap, last,
                         modes, left, at(log.landed), disarmed, at(log.failsafes),
@@ -294,12 +297,12 @@ def review(rec: Recording, name: str, log: Px4Log, al: Alignment) -> VehicleRevi
         ok = np.isfinite(pos).all(axis=1) & (rec.t >= est_mt[0]) & (rec.t <= est_mt[-1])
         fresh = ok & (rec.link_age[:, j] < FRESH)
         if fresh.any():  # the world offset where the view was fresh, then its lag anywhere
-            def at(k):
+            def est_at(k):
                 return np.stack([np.interp(rec.t[k], est_mt, log.est_pos[:, a])
                                  for a in range(3)], axis=1)
 
-            out.world_offset = np.median(pos[fresh] - ned_to_enu(at(fresh)), axis=0)
-            out.gcs_lag = _stats(np.linalg.norm(pos[ok] - out.world(at(ok)), axis=1))
+            out.world_offset = np.median(pos[fresh] - ned_to_enu(est_at(fresh)), axis=0)
+            out.gcs_lag = _stats(np.linalg.norm(pos[ok] - out.world(est_at(ok)), axis=1))
         if len(log.truth_t):
             truth = truth_in_estimate_frame(log)
             flying = _flying_mask(log, log.truth_t)
