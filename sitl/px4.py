@@ -117,15 +117,18 @@ INDOOR_MARK = "indoor"  # in an instance folder whose parameters are a lab's
 def start_instances(build: Path, n: int, work: Path, fresh: bool = False,
                     speed_factor: float | None = None,
                     params: dict[str, float] | None = None,
-                    review_logging: bool = True) -> list[subprocess.Popen]:
+                    review_logging: bool = True, first: int = 0,
+                    preexec_fn=None) -> list[subprocess.Popen]:
     """Start n instances, each in work/instance_i, with `params` set at boot (PX4's
     PX4_PARAM_<NAME> variables; indoor_params() makes them a lab's) and swarmcap's logged
     topics (set_logging; `review_logging` False: PX4's default profile); returns their
     processes. An instance that was indoor and is now not (or the other way) starts from
-    its airframe's parameters again, as with `fresh` (its logs are kept)."""
+    its airframe's parameters again, as with `fresh` (its logs are kept). `first`: the
+    first instance's number (another swarm on this machine has the ones before);
+    `preexec_fn` runs in each child before PX4 (e.g. to die with its parent)."""
     procs = []
     indoor = bool(params) and params.get("EKF2_EV_CTRL", 0) != 0
-    for i in range(n):
+    for i in range(first, first + n):
         folder = work / f"instance_{i}"
         if fresh and folder.exists():
             shutil.rmtree(folder)
@@ -148,7 +151,7 @@ def start_instances(build: Path, n: int, work: Path, fresh: bool = False,
         procs.append(subprocess.Popen(
             [str(build / "bin" / "px4"), "-i", str(i), "-d", str(build / "etc")], cwd=folder,
             env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-            start_new_session=True))
+            start_new_session=True, preexec_fn=preexec_fn))
     (work / "pids").write_text("".join(f"{p.pid}\n" for p in procs))
     return procs
 
@@ -160,18 +163,18 @@ START_MARK = "--- swarmcap px4: instance started"
 
 
 def quiet_links(build: Path, work: Path, n: int, keep_qgc: bool = False,
-                timeout: float = 30.0, truth_rate: float = 25.0) -> list[str]:
+                timeout: float = 30.0, truth_rate: float = 25.0, first: int = 0) -> list[str]:
     """Stop the MAVLink links of each instance that nobody here listens to: the camera
     and gimbal links, the QGroundControl link (18570 + i, which streams ~360 messages a
     second to 14550) unless `keep_qgc`, and SIH's 200 Hz HIL_ACTUATOR_CONTROLS on its
     display link (its HIL_STATE_QUATERNION stays, at `truth_rate` Hz, with a HEARTBEAT
     added: armed and mode, for --states and the mocap, gcs.cli.px4). Measured here: each
     instance takes about 2 % of a core less. Returns the instances it could not reach
-    (not started within `timeout`)."""
+    (not started within `timeout`). `first`: the first instance's number."""
     client = build / "bin" / "px4-mavlink"
     missed = []
     deadline = time.monotonic() + timeout
-    for i in range(n):
+    for i in range(first, first + n):
         log = work / f"instance_{i}" / "px4.log"
         while READY_LINE not in _text(log) and time.monotonic() < deadline:
             time.sleep(0.2)
@@ -227,16 +230,17 @@ class Truth:
     ground, at boot), as the ground station's configuration places it."""
 
     def __init__(self, n: int, spawns: list[tuple[float, float, float]],
-                 host: str = "127.0.0.1") -> None:
+                 host: str = "127.0.0.1", first: int = 0) -> None:
         import socket
 
         from pymavlink.dialects.v20 import common as mav
 
         self.spawns = [np.array(s, float) for s in spawns]
+        self.first = first
         self._socks = []
         for i in range(n):
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind((host, DISPLAY_BASE_PORT + i))
+            s.bind((host, DISPLAY_BASE_PORT + first + i))
             s.setblocking(False)
             self._socks.append(s)
         self._mav = [mav.MAVLink(None) for _ in range(n)]
@@ -297,7 +301,7 @@ class Truth:
 
     def read(self) -> list[dict]:
         self.poll()
-        return [{"sysid": i + 1, "position_enu": [round(float(c), 3) for c in p],
+        return [{"sysid": self.first + i + 1, "position_enu": [round(float(c), 3) for c in p],
                  "armed": a, "mode": m}
                 for i, (p, a, m) in enumerate(zip(self.position, self.armed, self.mode,
                                                   strict=True))]

@@ -7,6 +7,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import sys
 from typing import TYPE_CHECKING, Any
 
@@ -58,6 +59,16 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
                         "(default 0; 30 with --robustness)")
     p.add_argument("--sweep-episodes", type=int, default=100,
                    help="episodes per point of the success-vs-N plot")
+    p.add_argument("--backend", choices=("embedded", "px4"), default="embedded",
+                   help="who flies the episodes: the embedded simulator (default) or real PX4 "
+                        "SITL swarms (SIH), one per Dask worker, flown by the ground station")
+    p.add_argument("--px4-dir", default=os.environ.get("PX4_DIR"),
+                   help="--backend px4: the PX4-Autopilot build on every worker's machine "
+                        "(default: $PX4_DIR)")
+    p.add_argument("--speed-factor", type=float, default=None,
+                   help="--backend px4: PX4_SIM_SPEED_FACTOR (default: real time)")
+    p.add_argument("--recordings", metavar="DIR", default=None,
+                   help="--backend px4: each episode's recording (MCAP) into DIR")
 
 
 def _plan(args: argparse.Namespace) -> Plan:
@@ -108,6 +119,8 @@ def _plan(args: argparse.Namespace) -> Plan:
         overrides["vehicle"] = dataclasses.asdict(vehicle)  # the mission predicts with it
     for m in methods:
         variant_params(m, overrides)  # validates, naming the field
+    if args.backend == "px4":
+        _px4_refusals(args)
     opts = SimOptions(timeout=args.timeout, noise_std=args.noise, gust_std=args.gust,
                       hold=args.hold or 0.0, wobble_window=max(args.hold or 30.0, 1.0))
     if args.ekf_wander:
@@ -126,12 +139,42 @@ def _plan(args: argparse.Namespace) -> Plan:
     return Plan(methods, list(args.pursuers), args.episodes, args.seed, overrides, opts)
 
 
+def _px4_refusals(args: argparse.Namespace) -> None:
+    """What --backend px4 cannot do: PX4 is the vehicle, its world has no noise of ours."""
+    from gcs.analysis.evaluate import EvalError
+    from gcs.analysis.px4_swarm import MAX_INSTANCES
+
+    for flag, on in (("--robustness", args.robustness), ("--noise", args.noise),
+                     ("--gust", args.gust), ("--ekf-wander", args.ekf_wander),
+                     ("--vehicle", args.vehicle), ("--plots", args.plots)):
+        if on:
+            raise EvalError(f"{flag}: not with --backend px4 (PX4 SITL is the vehicle and its "
+                            "world; --plots needs the embedded N sweep)")
+    for n in args.pursuers:
+        if n + 1 > MAX_INSTANCES:
+            raise EvalError(f"--pursuers {n}: --backend px4 flies at most "
+                            f"{MAX_INSTANCES - 1} + 1 vehicles a swarm (PX4 SITL's own "
+                            "offboard ports)")
+    if args.speed_factor is not None and not (math.isfinite(args.speed_factor)
+                                              and 0.1 <= args.speed_factor <= 10):
+        raise EvalError(f"--speed-factor {args.speed_factor}: must be in [0.1, 10]")
+
+
 def main_eval(args: argparse.Namespace) -> int:
     from gcs.analysis.evaluate import EvalError, figures, public, run, summarise, table
 
+    px4 = None
     try:
         plan = _plan(args)
-        results = run(plan, args.scheduler, args.workers, progress=not args.json)
+        if args.backend == "px4":
+            from gcs.analysis.px4_eval import Px4Options, run_px4
+
+            results, px4 = run_px4(plan, Px4Options(args.px4_dir, args.speed_factor,
+                                                    args.recordings),
+                                   args.scheduler, args.workers, progress=not args.json,
+                                   log=lambda t: print(t, file=sys.stderr, flush=True))
+        else:
+            results = run(plan, args.scheduler, args.workers, progress=not args.json)
     except (EvalError, ParamError, ValueError) as e:
         print(f"swarmcap eval: {e}", file=sys.stderr)
         return 2
@@ -159,13 +202,23 @@ def main_eval(args: argparse.Namespace) -> int:
             "methods": {m: public(stats[(m, first)]) for m in plan.methods},
             "results": [{"method": m, "n": n, **public(stats[(m, n)])}
                         for n in plan.pursuers for m in plan.methods],
+            "backend": args.backend,
         }
+        if px4 is not None:
+            out["px4"] = {**px4, "episodes": {f"{m} n{n}": results[(m, n)]
+                                              for n in plan.pursuers for m in plan.methods}}
         print(json.dumps(out, indent=2, allow_nan=True))
     else:
         for n in plan.pursuers:
             print(table({m: stats[(m, n)] for m in plan.methods},
-                        f"\nN = {n} capture UAVs, {plan.episodes} episodes, seed {plan.seed}; "
-                        f"{rule}"))
+                        f"\nN = {n} capture UAVs, {plan.episodes} episodes"
+                        + (" on PX4 SITL" if px4 is not None else "")
+                        + f", seed {plan.seed}; {rule}"))
+        if px4 is not None:
+            print(f"\nPX4: {px4['episode_wall_mean_s']:.1f} s an episode on average "
+                  f"({px4['reposition_mean_s']:.1f} s of it flying to the start); failed "
+                  f"workers {px4['failed_workers']}"
+                  + (f"; recordings in {px4['recordings']}" if px4["recordings"] else ""))
     if args.plots:
         paths = figures(args.plots, plan, stats, sweep_episodes=args.sweep_episodes,
                         scheduler=args.scheduler, workers=args.workers)

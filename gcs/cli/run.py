@@ -63,6 +63,8 @@ class FlyOptions:
     status_every: float = 0.0  # s between status lines in the log (0: none)
     preflight_timeout: float = 20.0
     mocap_source: object = field(default=None, compare=False)  # SimMocap for sim --mocap
+    # what flies in Offboard instead of the control loop (Flight.run's `mission`)
+    mission: object = field(default=None, compare=False)
 
 
 async def fly(cfg: GcsConfig, opts: FlyOptions = FlyOptions(), log=print) -> dict:
@@ -151,7 +153,7 @@ async def fly(cfg: GcsConfig, opts: FlyOptions = FlyOptions(), log=print) -> dic
         await flight.run(opts.duration, opts.stop_on_capture,
                          wait_start=opts.wait_start and opts.view is not None,
                          preflight_timeout=opts.preflight_timeout,
-                         status_every=opts.status_every)
+                         status_every=opts.status_every, mission=opts.mission)
         if fusion is not None:
             flight.summary_extra.update(fusion.summary())
     summary = flight.summary()

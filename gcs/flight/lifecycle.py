@@ -270,8 +270,12 @@ class Flight:
 
     async def run(self, duration: float | None = None, stop_on_capture: bool = False,
                   wait_start: bool = False, preflight_timeout: float = 20.0,
-                  status_every: float = 0.0) -> list[VehicleOutcome]:
-        """Every stage, then the safe ending; returns each vehicle's outcome."""
+                  status_every: float = 0.0,
+                  mission: Callable[[Flight], Awaitable[None]] | None = None
+                  ) -> list[VehicleOutcome]:
+        """Every stage, then the safe ending; returns each vehicle's outcome. `mission`:
+        what flies once in Offboard instead of the control loop (evaluation episodes,
+        gcs.flight.episodes); whatever ends it, the safe ending follows."""
         self._running()
         try:
             problems = await self._stage(self.preflight(preflight_timeout))
@@ -285,7 +289,10 @@ class Flight:
             await self._stage(self.takeoff())
             await self._stage(self.start_offboard())
             self.started = True
-            await self.fly(duration, stop_on_capture, status_every)
+            if mission is not None:
+                await self._stage(mission(self))
+            else:
+                await self.fly(duration, stop_on_capture, status_every)
         except Aborted:
             pass
         except FlightError as e:
