@@ -39,6 +39,7 @@ from mission.params import MissionParams
 from mission.step import new_outputs, new_state, step_kernel
 from mission.tracking import cv_filter_step
 from mission.vehicle import (
+    EKF_POS_WANDER_TAU,
     EKF_WANDER_TAU,
     N_STATE,
     P_A_H_MAX,
@@ -85,6 +86,11 @@ class SimOptions:
     # what PX4 SIH showed.
     ekf_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
     ekf_tau: tuple[float, float, float] = EKF_WANDER_TAU
+    # Position estimate error: each body is measured off its true position by an
+    # Ornstein-Uhlenbeck error (std per axis m, correlation time s), as PX4 SIH's EKF2
+    # places it (EKF_POS_WANDER_*); the vehicles fly on as commanded. Off by default.
+    ekf_pos_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ekf_pos_tau: tuple[float, float, float] = EKF_POS_WANDER_TAU
     hold: float = 0.0  # s flown on after the capture (to measure the ring held)
     wobble_window: float = 30.0  # s at the end over which the ring's wobble is measured
 
@@ -171,9 +177,9 @@ def _delayed(hist, head, back, out):
 
 @njit(cache=True)
 def run_episode_kernel(kp, tk, vp, tvp, mvp, waypoints, pos0, tpos0, seed, t_max, noise_std,
-                       gust_std, gust_tau, ekf_std, ekf_tau, delay, rate, hold, window,
-                       record_every, path, metrics, rec_t, rec_pos, rec_target, rec_centre,
-                       rec_phase):
+                       gust_std, gust_tau, ekf_std, ekf_tau, ekfp_std, ekfp_tau, delay, rate,
+                       hold, window, record_every, path, metrics, rec_t, rec_pos, rec_target,
+                       rec_centre, rec_phase):
     """One episode from pos0 / tpos0 at rest; returns the number of recorded samples.
     vp / tvp: what the capture UAVs / the target fly; mvp: the mission's model of them."""
     np.random.seed(seed)
@@ -202,6 +208,14 @@ def run_episode_kernel(kp, tk, vp, tvp, mvp, waypoints, pos0, tpos0, seed, t_max
         for i in range(n + 1):
             for k in range(3):
                 ekf[i, k] = ekf_std[k] * np.random.standard_normal()
+    # Position estimate error (n + 1, 3), likewise (drawn after the velocity's: runs without
+    # it keep their random streams).
+    pwander = (ekfp_std[0] > 0) or (ekfp_std[1] > 0) or (ekfp_std[2] > 0)
+    ekfp = np.zeros((n + 1, 3))
+    if pwander:
+        for i in range(n + 1):
+            for k in range(3):
+                ekfp[i, k] = ekfp_std[k] * np.random.standard_normal()
     # Telemetry: the state `delay` old, or with a stream rate the stream's latest sample
     # at least `delay` old (each body's stream at its own phase): the last L ticks'
     # states (positions, estimated velocities).
@@ -314,6 +328,10 @@ def run_episode_kernel(kp, tk, vp, tvp, mvp, waypoints, pos0, tpos0, seed, t_max
         # Measure: the state `delay` old, the velocity as the estimator has it.
         hpos[head, :n] = pos
         hpos[head, n] = tpos[0]
+        if pwander:
+            for m in range(n + 1):
+                for a in range(3):
+                    hpos[head, m, a] += ekfp[m, a]
         for i in range(n):
             for a in range(3):
                 hvel[head, i, a] = vel[i, a] + ekf[i, a]
@@ -381,6 +399,9 @@ def run_episode_kernel(kp, tk, vp, tvp, mvp, waypoints, pos0, tpos0, seed, t_max
             gust_step_noise(twind, kp.dt, sig, gtau, np.random.standard_normal((1, 3)))
         if wander:
             gust_step_noise(ekf, kp.dt, ekf_std, ekf_tau, np.random.standard_normal((n + 1, 3)))
+        if pwander:
+            gust_step_noise(ekfp, kp.dt, ekfp_std, ekfp_tau,
+                            np.random.standard_normal((n + 1, 3)))
         for i in range(n):
             for a in range(3):
                 fcmd[i, a] = cmd[i, a] - ekf[i, a]
@@ -472,6 +493,8 @@ def run_episode(params: MissionParams, n: int, seed: int,
                            int(seed) % (2**32), float(t_max), float(opt.noise_std),
                            float(opt.gust_std), float(opt.gust_tau),
                            np.asarray(opt.ekf_std, float), np.asarray(opt.ekf_tau, float),
+                           np.asarray(opt.ekf_pos_std, float),
+                           np.asarray(opt.ekf_pos_tau, float),
                            float(opt.telemetry_delay), float(opt.telemetry_rate),
                            float(opt.hold),
                            float(opt.wobble_window), int(opt.record_every), path, metrics,

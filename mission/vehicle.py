@@ -76,6 +76,8 @@ from numba import njit
 from mission.declare import Settings, setting
 
 __all__ = [
+    "EKF_POS_WANDER_STD",
+    "EKF_POS_WANDER_TAU",
     "EKF_WANDER_STD",
     "EKF_WANDER_TAU",
     "N_STATE",
@@ -95,6 +97,13 @@ G = 9.80665
 # vehicles' ekf_wander fly it.
 EKF_WANDER_STD = (0.27, 0.135, 0.16)  # m/s
 EKF_WANDER_TAU = (3.0, 3.6, 4.4)  # s
+# Its position error as the ground station sees it (the eval's PX4 episodes: SIH's truth at
+# 25 Hz minus the ground station's telemetry, 5 vehicles x 2 episodes, east / north / up;
+# the telemetry's 20-40 ms age inside): not true after all, and slow. The embedded
+# simulator's SimOptions.ekf_pos_std measures the vehicles with it (PX4 flies velocity
+# commands, so the error does not move a vehicle: it misplaces it in the mission's view).
+EKF_POS_WANDER_STD = (0.31, 0.17, 0.37)  # m
+EKF_POS_WANDER_TAU = (5.5, 8.7, 3.8)  # s
 
 # Packed parameter layout (VehicleParams.packed()), read by the njit kernels.
 (P_KP_H, P_KI_H, P_KD_H, P_DRAG_H, P_ATT_P, P_ATT_TAU, P_DELAY_H, P_A_H_MAX,

@@ -15,6 +15,8 @@ DASK_DISTRIBUTED__WORKER__DAEMON=False: a swarm starts processes of its own).
 
 from __future__ import annotations
 
+import contextlib
+import json
 import math
 import os
 import sys
@@ -57,8 +59,8 @@ class Px4Worker(WorkerPlugin):
     def setup(self, worker) -> None:
         self.worker_name = str(worker.name)
 
-    def teardown(self, worker) -> None:
-        self.close()
+    def teardown(self, worker) -> None:  # the evaluation landed it already, or Ctrl-C
+        self.close(land=False)
 
     def swarm_for(self, pursuers: int, arena, warm: tuple = ()):
         from gcs.analysis.px4_swarm import Px4Swarm
@@ -123,6 +125,34 @@ def px4_episode(method: str, n: int, seed: int, index: int, overrides: dict[str,
     return row
 
 
+EPISODES = "episodes.jsonl"  # in --recordings: every episode's row as it is flown
+
+
+def _row_key(cell, plan: Plan, e: int) -> str:
+    o = plan.options
+    return json.dumps([cell.method, cell.n, cell.overrides, plan.seed, e, o.timeout, o.hold,
+                       o.wobble_window], sort_keys=True)
+
+
+def _done(recordings: str | None, plan: Plan) -> dict[str, dict]:
+    """The rows of episodes flown before into these recordings (a run cut short goes on
+    from where it stopped)."""
+    path = Path(recordings) / EPISODES if recordings else None
+    out = {}
+    if path is not None and path.exists():
+        for line in path.read_text().splitlines():
+            with contextlib.suppress(ValueError, KeyError, TypeError):
+                item = json.loads(line)
+                out[item["key"]] = item["row"]
+    return out
+
+
+def _keep(recordings: str | None, key: str, row: dict) -> None:
+    if recordings:
+        with open(Path(recordings) / EPISODES, "a") as f:
+            f.write(json.dumps({"key": key, "row": row}) + "\n")
+
+
 def run_px4(plan: Plan, options: Px4Options, scheduler: str | None = None,
             workers: int | None = None, progress: bool = True, log=None
             ) -> tuple[dict[tuple, list[dict[str, Any]]], dict[str, Any]]:
@@ -143,10 +173,18 @@ def run_px4(plan: Plan, options: Px4Options, scheduler: str | None = None,
         Path(options.recordings).mkdir(parents=True, exist_ok=True)
     _warm_up(plan)  # numba's cache on disk before the workers load it
     cells = plan.all_cells()
-    tasks = [(c, e) for c in cells for e in range(plan.episodes)]
     opts = plan.options
     failures: list[str] = []
     results: dict[tuple, dict[int, dict]] = {c.key: {} for c in cells}
+    done = _done(options.recordings, plan)
+    for c in cells:
+        for e in range(plan.episodes):
+            if (key := _row_key(c, plan, e)) in done:
+                results[c.key][e] = done[key]
+    tasks = [(c, e) for c in cells for e in range(plan.episodes) if e not in results[c.key]]
+    if log and len(tasks) < len(cells) * plan.episodes:
+        log(f"{len(cells) * plan.episodes - len(tasks)} episodes already flown: read from "
+            f"{Path(options.recordings) / EPISODES}")
     bar = tqdm(total=len(tasks), unit="ep", desc="PX4 episodes", disable=not progress,
                file=sys.stderr)
     cluster = None
@@ -179,6 +217,7 @@ def run_px4(plan: Plan, options: Px4Options, scheduler: str | None = None,
                     c, e, tries = pending.pop(f)
                     try:
                         results[c.key][e] = f.result()
+                        _keep(options.recordings, _row_key(c, plan, e), results[c.key][e])
                         bar.update(1)
                         continue
                     except WorkerFailed as err:

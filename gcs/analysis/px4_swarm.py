@@ -25,13 +25,14 @@ import ctypes
 import fcntl
 import os
 import signal
+import sys
 import tempfile
 import threading
 from pathlib import Path
 
 import numpy as np
 
-from gcs.flight.episodes import Episode, SwarmLost, fly_episode, park
+from gcs.flight.episodes import Episode, PositioningError, SwarmLost, fly_episode, park
 from sitl.ports import offboard_port
 
 __all__ = ["MAX_INSTANCES", "Px4Busy", "Px4Swarm", "claim_slot", "slots_for"]
@@ -39,9 +40,13 @@ __all__ = ["MAX_INSTANCES", "Px4Busy", "Px4Swarm", "claim_slot", "slots_for"]
 MAX_INSTANCES = 10  # PX4 SITL instances 0..9 send to an offboard port of their own
 START_TIMEOUT = 180.0  # s from the instances' start to the swarm in Offboard
 LOCK_DIR = Path(tempfile.gettempdir())
-# s: the watchdog's hold of a stalled loop (a flight's 0.25 s): a Dask worker's own threads
-# take the GIL for a few 100 ms now and then; every episode's worst lateness is in its row
-WATCHDOG = 0.6
+# s: the watchdog's hold of a stalled loop (a flight's 0.25 s), and no hold for a starved
+# one: on a loaded 2-core machine (a recorder starting beside 5 PX4) the loop misses ticks
+# now and then, which in a flight holds every vehicle and here would end the swarm; every
+# episode's worst lateness is in its row (late_max_s) instead
+WATCHDOG = 0.9
+POSITIONING_TRIES = 3  # an episode's start not reached: tried again, then the swarm is lost
+SWITCH_INTERVAL = 0.0005  # s a thread may hold the GIL (as `swarmcap fly`: gcs.cli.run)
 
 
 class Px4Busy(RuntimeError):
@@ -68,9 +73,15 @@ def claim_slot(pursuers: int, lock_dir: Path = LOCK_DIR):
                   f"{pursuers + 1} fit on PX4 SITL's {MAX_INSTANCES} offboard ports, all taken")
 
 
+def _recorder(cfg, ep: Episode):
+    from gcs.log.recorder import Recorder
+
+    return Recorder(ep.record, cfg, command=f"eval --backend px4: {ep.method}, seed {ep.seed}")
+
+
 def _die_with_parent() -> None:  # in the child, before PX4 starts
     with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
 class Px4Swarm:
@@ -151,7 +162,8 @@ class Px4Swarm:
             [str((self.work / f"instance_{first + i}" / "log").resolve()) for i in range(n)])
         cfg_path.write_text(swarm_config_text(vehicles, {"lo": list(self.arena.lo),
                                                          "hi": list(self.arena.hi)},
-                                              {"flight": {"watchdog_timeout": WATCHDOG}}))
+                                              {"flight": {"watchdog_timeout": WATCHDOG,
+                                                          "starved_overruns": 0}}))
         return load_config(cfg_path)
 
     def _warm_up(self) -> None:
@@ -166,21 +178,32 @@ class Px4Swarm:
                                     np.zeros(3))
 
     def _main(self) -> None:
-        from gcs.cli.run import FlyOptions, fly
-
         try:
             cfg = self._boot()
-            self.summary = asyncio.run(fly(cfg, FlyOptions(set_params=True,
-                                                           preflight_timeout=60.0,
-                                                           mission=self._serve),
-                                           log=self._say))
-            self.failure = self.failure or self.summary.get("failure")
+            asyncio.run(self._fly(cfg))
         except BaseException as e:  # noqa: BLE001 (reported by episode() and start())
             self.failure = self.failure or f"{type(e).__name__}: {e}"
         finally:
             self._fail_pending(self.failure or "the flight ended")
             self._ended.set()
             self._released.wait()
+
+    async def _fly(self, cfg) -> None:
+        """The flight: pre-flight (PX4's failsafes set), arm, take-off, Offboard, then the
+        episodes (`_serve`) until close(); whatever ends them, the safe ending."""
+        from gcs.flight.hosted import close_hosted, connect_hosted
+        from gcs.flight.lifecycle import Flight
+
+        sys.setswitchinterval(SWITCH_INTERVAL)
+        hosts, links = await connect_hosted(cfg)
+        try:
+            flight = Flight(cfg, links, log=self._say)
+            flight.set_params = True
+            await flight.run(preflight_timeout=60.0, mission=self._serve)
+            self.summary = flight.summary()
+            self.failure = self.failure or flight.failure
+        finally:
+            await close_hosted(hosts)
 
     def _say(self, text: str) -> None:
         if self._log is not None and not self._log.closed:
@@ -255,18 +278,31 @@ class Px4Swarm:
                 fut.set_result(None)
                 return
             try:
-                row = await fly_episode(flight, ep, self.alive, self._truth_now)
+                row = await self._episode(flight, ep)
             except SwarmLost as e:
                 self.failure = str(e)
                 fut.set_exception(e)
                 raise
-            except Exception as e:  # noqa: BLE001 (the episode's: a bad start, a bug)
+            except Exception as e:  # noqa: BLE001 (the episode's: a bug)
                 fut.set_exception(e)
-                if not isinstance(e, RuntimeError):
-                    raise
+                raise
             else:
                 row["worker_pid"] = os.getpid()
                 fut.set_result(row)
+
+    async def _episode(self, flight, ep: Episode) -> dict:
+        """fly_episode, again from where the swarm is when it could not reach the start
+        (POSITIONING_TRIES times; then the swarm is lost)."""
+        for attempt in range(1, POSITIONING_TRIES + 1):
+            try:
+                row = await fly_episode(flight, ep, self.alive, self._truth_now, _recorder)
+                row["positioning_tries"] = attempt
+                return row
+            except PositioningError as e:
+                self._say(f"episode seed {ep.seed}: {e} (try {attempt})")
+                if attempt == POSITIONING_TRIES:
+                    raise SwarmLost(f"episode seed {ep.seed}: {e}") from None
+        raise AssertionError("unreachable")  # pragma: no cover
 
     def _fail_pending(self, why: str) -> None:
         while self._queue:

@@ -48,6 +48,10 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
                    help="every vehicle's velocity estimate wanders as PX4 SIH's EKF2 did "
                         "(sysid flight: 0.27 / 0.135 / 0.16 m/s east / north / up, 3-4 s "
                         "correlation); PX4 regulates it and the mission sees it")
+    p.add_argument("--ekf-position", action="store_true",
+                   help="every position the mission sees off as PX4 SIH's EKF2 placed its "
+                        "vehicles (0.31 / 0.17 / 0.37 m east / north / up, 4-9 s correlation, "
+                        "measured on --backend px4's episodes); scored on the truth")
     p.add_argument("--robustness", action="store_true",
                    help="the robustness table of one method: targets game, flee, straight, "
                         "random x vehicles fitted, lag x1.5, delay +60 ms, gain x0.8 x N")
@@ -69,6 +73,10 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
                    help="--backend px4: PX4_SIM_SPEED_FACTOR (default: real time)")
     p.add_argument("--recordings", metavar="DIR", default=None,
                    help="--backend px4: each episode's recording (MCAP) into DIR")
+    p.add_argument("--px4-work", metavar="DIR", default=None,
+                   help="--backend px4: where each worker's swarm keeps its PX4 instance "
+                        "folders (parameters, px4.log, ULogs) and the ground station's log "
+                        "(default: the system's temporary folder)")
 
 
 def _plan(args: argparse.Namespace) -> Plan:
@@ -127,6 +135,10 @@ def _plan(args: argparse.Namespace) -> Plan:
         from mission.vehicle import EKF_WANDER_STD
 
         opts = dataclasses.replace(opts, ekf_std=EKF_WANDER_STD)
+    if args.ekf_position:
+        from mission.vehicle import EKF_POS_WANDER_STD
+
+        opts = dataclasses.replace(opts, ekf_pos_std=EKF_POS_WANDER_STD)
     if vehicle is not None:
         opts = dataclasses.replace(opts, vehicle=vehicle)
     if args.robustness:
@@ -146,6 +158,7 @@ def _px4_refusals(args: argparse.Namespace) -> None:
 
     for flag, on in (("--robustness", args.robustness), ("--noise", args.noise),
                      ("--gust", args.gust), ("--ekf-wander", args.ekf_wander),
+                     ("--ekf-position", args.ekf_position),
                      ("--vehicle", args.vehicle), ("--plots", args.plots)):
         if on:
             raise EvalError(f"{flag}: not with --backend px4 (PX4 SITL is the vehicle and its "
@@ -170,7 +183,7 @@ def main_eval(args: argparse.Namespace) -> int:
             from gcs.analysis.px4_eval import Px4Options, run_px4
 
             results, px4 = run_px4(plan, Px4Options(args.px4_dir, args.speed_factor,
-                                                    args.recordings),
+                                                    args.recordings, args.px4_work),
                                    args.scheduler, args.workers, progress=not args.json,
                                    log=lambda t: print(t, file=sys.stderr, flush=True))
         else:
@@ -178,6 +191,11 @@ def main_eval(args: argparse.Namespace) -> int:
     except (EvalError, ParamError, ValueError) as e:
         print(f"swarmcap eval: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("swarmcap eval: interrupted" + ("; every PX4 instance it started is stopped"
+                                              if args.backend == "px4" else ""),
+              file=sys.stderr)
+        return 130
     tol = variant_params(plan.methods[0], plan.overrides).capture
     rule = (f"success: every UAV within r_l +- r_x, every gap within +-{tol.gap_tolerance:.0%} "
             f"of even, held {tol.dwell:g} s; timeout {tol.timeout:g} s")

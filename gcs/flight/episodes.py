@@ -45,7 +45,7 @@ REPOSITION_GAIN = 1.5  # 1/s
 REPOSITION_KI = 1.0  # 1/s^2, within INTEGRATE_WITHIN of the start
 INTEGRATE_WITHIN = 1.0  # m
 INTEGRAL_MAX = 0.8  # m/s
-REPOSITION_SEPARATION = 0.8  # m kept between any two vehicles on the way
+REPOSITION_SEPARATION = 0.5  # m kept between any two vehicles (starts are >= 1 m apart)
 REPOSITION_TIMEOUT = 40.0  # s
 SETTLE_DISTANCE = 0.35  # m
 SETTLE_SPEED = 0.4  # m/s: the positions' spread over SETTLE_TIME below SETTLE_SPEED x it
@@ -291,11 +291,13 @@ async def reposition(flight, goals: np.ndarray, alive: Callable[[], str | None],
 
 
 async def fly_episode(flight, ep: Episode, alive: Callable[[], str | None],
-                      truth: Callable[[], np.ndarray | None] | None = None) -> dict:
+                      truth: Callable[[], np.ndarray | None] | None = None,
+                      recorder: Callable | None = None) -> dict:
     """One episode on the flight's swarm (in Offboard, flying): to the start, the mission,
     scored; returns the evaluation's row with `reposition_s`, `wall_s` and `recording`.
     `alive()` names why the swarm cannot fly on (None: it can); truth() the true
-    positions of the captures and the target (N + 1, 3), or None."""
+    positions of the captures and the target (N + 1, 3), or None; recorder(cfg, ep) the
+    episode's recorder (an observer with close()) when ep.record names a file."""
     n = len(flight.captures)
     pos0, tpos0 = scenario(ep.seed, n, ep.params, ep.min_spacing)
     goals = np.vstack([pos0, tpos0[None]]) if flight.fly_target else pos0
@@ -305,26 +307,20 @@ async def fly_episode(flight, ep: Episode, alive: Callable[[], str | None],
     def prepare():  # off the loop: loading a method's compiled step takes ~0.3 s
         control = Control(cfg, flight.captures, flight.target, flight.target_source,
                           flight.fly_target, flight.event, flight._lost)
-        recorder = None
-        if ep.record:
-            from gcs.log.recorder import Recorder
-
-            recorder = Recorder(ep.record, cfg, command=f"eval --backend px4: {ep.method}, "
-                                f"seed {ep.seed}")
-        return control, recorder
+        return control, recorder(cfg, ep) if recorder and ep.record else None
 
     prepared = asyncio.ensure_future(asyncio.to_thread(prepare))
     try:
         with _in_control(flight):
             moved = await reposition(flight, goals, alive)
-        control, recorder = await prepared
+        control, rec_obs = await prepared
     except BaseException:
         prepared.add_done_callback(_close_recorder)
         raise
     flight.control = control
     score = EpisodeScore(ep.params, n, ep.timeout, ep.hold, ep.wobble_window)
-    if recorder is not None:
-        flight.observe(recorder)
+    if rec_obs is not None:
+        flight.observe(rec_obs)
     flight.event("operator", f"episode {ep.method} seed {ep.seed}: from its start", quiet=True)
     period = ep.params.dt
     schedule = Schedule(period, flight.stats)
@@ -351,12 +347,12 @@ async def fly_episode(flight, ep: Episode, alive: Callable[[], str | None],
         flight._in_control = False
         for v in _flown(flight):
             v.send_velocity(np.zeros(3))
-        if recorder is not None:
-            flight.observers.remove(recorder)
-            rec_stats = await asyncio.to_thread(recorder.close)  # the heartbeat beats
+        if rec_obs is not None:
+            flight.observers.remove(rec_obs)
+            rec_stats = await asyncio.to_thread(rec_obs.close)  # the heartbeat beats
     row = score.row(ep.seed)
     late = flight.stats.lateness[-len(score.dist):] if score.dist else [0.0]
     row.update({"reposition_s": moved, "wall_s": time.monotonic() - t_start,
                 "late_max_s": float(max(late)),
-                "recording": rec_stats["path"] if recorder is not None else None})
+                "recording": rec_stats["path"] if rec_obs is not None else None})
     return row
