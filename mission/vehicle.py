@@ -97,12 +97,15 @@ G = 9.80665
 # vehicles' ekf_wander fly it.
 EKF_WANDER_STD = (0.27, 0.135, 0.16)  # m/s
 EKF_WANDER_TAU = (3.0, 3.6, 4.4)  # s
-# Its position error as the ground station sees it (the eval's PX4 episodes: SIH's truth at
-# 25 Hz minus the ground station's telemetry, 5 vehicles x 2 episodes, east / north / up;
-# the telemetry's 20-40 ms age inside): not true after all, and slow. The embedded
-# simulator's SimOptions.ekf_pos_std measures the vehicles with it (PX4 flies velocity
-# commands, so the error does not move a vehicle: it misplaces it in the mission's view).
-EKF_POS_WANDER_STD = (0.31, 0.17, 0.37)  # m
+# Its position error as the ground station sees it (eval --backend px4, 50 flee episodes:
+# SIH's truth minus the ground station's view, RMS per episode averaged, east / north /
+# up; correlation times from 2 episodes; the telemetry's 20-40 ms age inside): not true
+# after all, and slow; the height's (barometer) grows with the time in the air (0.55 m
+# over the first 10 episodes, 0.88 m over the last 10), which this stationary model leaves
+# out. The embedded simulator's SimOptions.ekf_pos_std measures the vehicles with it (PX4
+# flies velocity commands: the error does not move a vehicle, it misplaces it in the
+# mission's view).
+EKF_POS_WANDER_STD = (0.29, 0.18, 0.67)  # m
 EKF_POS_WANDER_TAU = (5.5, 8.7, 3.8)  # s
 
 # Packed parameter layout (VehicleParams.packed()), read by the njit kernels.

@@ -24,7 +24,8 @@ LIGHT = frozenset({
     "test_config_reference.py", "test_evader.py", "test_game.py", "test_mocap_frames.py",
     "test_params.py", "test_pipeline.py", "test_safety_reference.py", "test_setpoints.py",
     "test_tracker.py", "test_tracking.py", "test_vehicle.py", "test_web_scene.py",
-    "test_gcs_config.py", "test_timing.py", "test_sitl_px4.py", "test_sitl_autopilot.py"})
+    "test_gcs_config.py", "test_timing.py", "test_sitl_px4.py", "test_sitl_autopilot.py",
+    "test_episodes.py"})
 WARM = """
 from conftest_sitl import warm_up_numba
 from mission.params import MissionParams

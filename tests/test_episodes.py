@@ -116,6 +116,9 @@ def test_the_wobble_is_also_measured_on_the_ground_stations_view():
     row = score.row(1)
     assert row["ring_wobble"] == pytest.approx(0.2 / math.sqrt(2), rel=0.1)
     assert row["ring_wobble_gcs"] == pytest.approx(0.01 / math.sqrt(2), rel=0.1)
+    # the view's error from the truth: 0.19 sin(.) radially, along x for c1 and c3
+    assert row["view_error_max_m"][0] == pytest.approx(0.19, abs=0.01)
+    assert row["view_error_max_m"][2] == 0.0
 
 
 def test_swarms_on_one_machine_each_claim_a_slot_of_their_own(tmp_path):

@@ -139,3 +139,25 @@ def test_ekf_wander_puts_px4s_estimator_error_in_the_loop(capsys):
     wander = _json(capsys, *base, "--ekf-wander")["methods"]["swarmcap"]
     assert exact["success_rate"] == wander["success_rate"] == 1.0
     assert wander["ring_wobble_rms_m"] > 2 * exact["ring_wobble_rms_m"], (exact, wander)
+
+
+def test_ekf_position_sets_px4s_position_error_and_px4_refuses_what_it_cannot_fly(capsys):
+    """--ekf-position: the positions the mission sees off as PX4 SIH's EKF2 placed them.
+    --backend px4 flies PX4 itself: the simulator's vehicle, noise and plots are refused,
+    as are swarms larger than PX4 SITL's own ports, each in one line (exit 2)."""
+    from gcs.cli import build_parser, main
+    from gcs.cli.analysis import _plan
+    from mission.vehicle import EKF_POS_WANDER_STD
+
+    args = build_parser().parse_args(["eval", "--ekf-position"])
+    assert _plan(args).options.ekf_pos_std == EKF_POS_WANDER_STD
+    for extra, why in ((["--robustness"], "--robustness: not with --backend px4"),
+                       (["--noise", "0.01"], "--noise: not with --backend px4"),
+                       (["--ekf-position"], "--ekf-position: not with --backend px4"),
+                       (["--plots", "x"], "--plots: not with --backend px4"),
+                       (["--pursuers", "10"], "--pursuers 10: --backend px4 flies at most 9"),
+                       (["--speed-factor", "50"], "--speed-factor 50.0: must be in"),
+                       (["--px4-dir", "/nonexistent"], "--backend px4: ")):
+        assert main(["eval", "--backend", "px4", "--episodes", "1", *extra]) == 2, extra
+        err = capsys.readouterr().err
+        assert why in err and "Traceback" not in err, (extra, err)

@@ -214,3 +214,20 @@ def test_swarmcap_is_robust_to_the_vehicle(variant):
         res = [run_episode(p, 4, s, opt) for s in range(4)]
         assert all(r.success and r.collisions == 0 for r in res), (strategy, variant)
         assert max(r.ring_wobble for r in res) < 0.25
+
+
+def test_the_position_estimate_error_misplaces_the_vehicles_in_the_missions_view():
+    # PX4 SIH's EKF2 places each vehicle 0.2-0.4 m off its true position for seconds
+    # (EKF_POS_WANDER_*, measured on eval --backend px4's episodes). The mission forms its
+    # ring on what it sees, the episode is scored on the truth: a rougher ring, the same
+    # random streams when the error is off.
+    from mission.vehicle import EKF_POS_WANDER_STD
+
+    p = variant_params("swarmcap")
+    exact = [run_episode(p, 4, s, SimOptions(hold=5.0)) for s in range(3)]
+    off = [run_episode(p, 4, s, SimOptions(hold=5.0, ekf_pos_std=EKF_POS_WANDER_STD))
+           for s in range(3)]
+    assert all(r.success for r in exact) and all(r.collisions == 0 for r in off)
+    assert np.mean([r.ring_wobble for r in off]) > 3 * np.mean([r.ring_wobble for r in exact])
+    again = run_episode(p, 4, 1, SimOptions(hold=5.0))
+    assert again.capture_time == exact[1].capture_time

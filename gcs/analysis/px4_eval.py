@@ -60,7 +60,7 @@ class Px4Worker(WorkerPlugin):
         self.worker_name = str(worker.name)
 
     def teardown(self, worker) -> None:  # the evaluation landed it already, or Ctrl-C
-        self.close(land=False)
+        self.close(land=False, wait=5.0)
 
     def swarm_for(self, pursuers: int, arena, warm: tuple = ()):
         from gcs.analysis.px4_swarm import Px4Swarm
@@ -80,10 +80,10 @@ class Px4Worker(WorkerPlugin):
             self.swarm = swarm
         return self.swarm
 
-    def close(self, land: bool = True) -> None:
+    def close(self, land: bool = True, wait: float = 90.0) -> None:
         if self.swarm is not None:
             swarm, self.swarm = self.swarm, None
-            swarm.close(land=land)
+            swarm.close(land=land, wait=wait)
 
 
 def _land_swarm(dask_worker=None) -> None:
@@ -237,7 +237,8 @@ def run_px4(plan: Plan, options: Px4Options, scheduler: str | None = None,
         finally:
             bar.close()
             if cluster is not None:
-                cluster.close()
+                with contextlib.suppress(Exception):  # Ctrl-C: its workers may be gone
+                    cluster.close(timeout=20)
     rows = {k: [v[e] for e in sorted(v)] for k, v in results.items()}
     walls = [r["wall_s"] for v in rows.values() for r in v]
     moves = [r["reposition_s"] for v in rows.values() for r in v]

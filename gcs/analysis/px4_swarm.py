@@ -23,6 +23,7 @@ import concurrent.futures
 import contextlib
 import ctypes
 import fcntl
+import gc
 import os
 import signal
 import sys
@@ -43,7 +44,7 @@ LOCK_DIR = Path(tempfile.gettempdir())
 # s: the watchdog's hold of a stalled loop (a flight's 0.25 s), and no hold for a starved
 # one: on a loaded 2-core machine (a recorder starting beside 5 PX4) the loop misses ticks
 # now and then, which in a flight holds every vehicle and here would end the swarm; every
-# episode's worst lateness is in its row (late_max_s) instead
+# episode's longest gap between ticks is in its row (tick_gap_max_s) instead
 WATCHDOG = 0.9
 POSITIONING_TRIES = 3  # an episode's start not reached: tried again, then the swarm is lost
 SWITCH_INTERVAL = 0.0005  # s a thread may hold the GIL (as `swarmcap fly`: gcs.cli.run)
@@ -167,8 +168,11 @@ class Px4Swarm:
         return load_config(cfg_path)
 
     def _warm_up(self) -> None:
-        """Load each method's compiled step now: loaded at an episode's start, it takes the
-        GIL from the control loop for up to a second on a busy machine."""
+        """Load (or compile) each method's step and what an episode calls now: at an
+        episode's start it takes the GIL from the control loop for up to a second."""
+        from mission.capture import gap_error
+        from mission.geofence import fence_clamp
+        from mission.safety import filter_commands
         from mission.step import Mission
 
         n = self.pursuers
@@ -176,6 +180,11 @@ class Px4Swarm:
         for params in self.warm:
             Mission(params, n).step(0.0, pos, np.zeros((n, 3)), np.array([0.0, 9, 3]),
                                     np.zeros(3))
+        # what an episode calls directly: the start's separation filter, the score's gaps
+        filter_commands(pos, np.zeros((n, 3)), np.zeros((n, 3)), r_min=0.5, a_max=3.0,
+                        v_max=4.0, tau=0.3, dt=0.03)
+        gap_error(pos, np.ones(n, bool), np.zeros(3))
+        fence_clamp(pos[0], np.zeros(3), np.full(3, -9.0), np.full(3, 9.0), 1.0, 3.0, 0.3)
 
     def _main(self) -> None:
         try:
@@ -188,6 +197,23 @@ class Px4Swarm:
             self._ended.set()
             self._released.wait()
 
+    def _dry_ticks(self, cfg, flight) -> None:
+        """One control tick of each method, sending nothing, before take-off: the tick's own
+        specialisations of the compiled step are made (or loaded) here, not in an
+        episode's first tick (a second's stall with a cold cache)."""
+        import dataclasses
+        import time
+
+        from gcs.flight.control import Control
+        from gcs.flight.tick import Event
+
+        for params in self.warm:
+            c = Control(dataclasses.replace(cfg, mission=params), flight.captures,
+                        flight.target, flight.target_source, flight.fly_target,
+                        lambda kind, text, quiet=False: Event(0.0, kind, text),
+                        lambda *a, **k: None)
+            c.tick(0, 0.0, time.monotonic(), "warm-up", False, (0.0, 0))
+
     async def _fly(self, cfg) -> None:
         """The flight: pre-flight (PX4's failsafes set), arm, take-off, Offboard, then the
         episodes (`_serve`) until close(); whatever ends them, the safe ending."""
@@ -199,6 +225,10 @@ class Px4Swarm:
         try:
             flight = Flight(cfg, links, log=self._say)
             flight.set_params = True
+            self._dry_ticks(cfg, flight)
+            flight.observers.remove(flight.metrics)  # a flight's figures: grows every tick
+            gc.collect()
+            gc.freeze()  # what is loaded stays out of the collector's full passes (~1 s)
             await flight.run(preflight_timeout=60.0, mission=self._serve)
             self.summary = flight.summary()
             self.failure = self.failure or flight.failure
@@ -216,9 +246,10 @@ class Px4Swarm:
                 return f"PX4 instance {p.args[2]} exited (code {p.returncode})"
         return None
 
-    def close(self, land: bool = True, timeout: float = 90.0) -> None:
+    def close(self, land: bool = True, timeout: float = 90.0, wait: float = 90.0) -> None:
         """End the flight (land: every vehicle landed first; else PX4 stopped at once) and
-        stop every instance."""
+        stop every instance; `wait` s for the flight's thread to close its links (a new
+        swarm binds the same ports)."""
         from sitl.px4 import stop_instances
 
         if self._thread is not None and not self._ended.is_set():
@@ -232,7 +263,7 @@ class Px4Swarm:
         stop_instances(self._procs)
         self._released.set()
         if self._thread is not None:
-            self._thread.join(30.0)
+            self._thread.join(wait)
         if self._truth is not None:
             self._truth.close()
             self._truth = None

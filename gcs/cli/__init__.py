@@ -40,7 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
          add_sitl_arguments, _lazy("gcs.cli.sitl")),
         ("px4", "start N PX4 SITL (SIH) instances from a PX4-Autopilot build",
          add_px4_arguments, _lazy("gcs.cli.px4", "main_px4")),
-        ("eval", "evaluate methods over many simulated episodes", add_eval_arguments,
+        ("eval", "evaluate methods over many episodes (the embedded simulator, or --backend "
+                 "px4: PX4 SITL swarms on Dask workers): the Table 2 form, or --json",
+         add_eval_arguments,
          _lazy("gcs.cli.analysis", "main_eval")),
         ("replay", "replay a recorded flight in the web view (timeline: play, scrub)",
          add_replay_arguments, _lazy("gcs.cli.log", "main_replay")),

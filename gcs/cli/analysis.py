@@ -50,7 +50,7 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
                         "correlation); PX4 regulates it and the mission sees it")
     p.add_argument("--ekf-position", action="store_true",
                    help="every position the mission sees off as PX4 SIH's EKF2 placed its "
-                        "vehicles (0.31 / 0.17 / 0.37 m east / north / up, 4-9 s correlation, "
+                        "vehicles (0.29 / 0.18 / 0.67 m east / north / up, 4-9 s correlation, "
                         "measured on --backend px4's episodes); scored on the truth")
     p.add_argument("--robustness", action="store_true",
                    help="the robustness table of one method: targets game, flee, straight, "

@@ -10,11 +10,15 @@ simulator scores (`EpisodeScore`). Between episodes the swarm stays in the air:
         -> park
 
 Flying to the start: every vehicle we fly (the target too) gets a velocity toward its
-start point (P control, at most REPOSITION_SPEED) through the separation filter, so the
-swarm crosses the arena without a close pass; it is settled when every vehicle is within
+start point (PI control, at most REPOSITION_SPEED) through the separation filter and the
+geofence (the filter, steering one clear of another, may send it down), so the swarm
+crosses the arena without a close pass; it is settled when every vehicle is within
 SETTLE_DISTANCE of its point and has moved less than SETTLE_SPEED x SETTLE_TIME over
 the last SETTLE_TIME. Scored on the
 vehicles' true state where the swarm has one (`truth()`: SIH's), else on the telemetry.
+
+Long because the score must be read beside the flying it scores: each of its rules is
+mission.sim's kernel's, restated tick by tick for a swarm that is not simulated.
 """
 
 from __future__ import annotations
@@ -31,8 +35,9 @@ import numpy as np
 
 from gcs.flight.control import Control
 from gcs.flight.modes import Mode
-from gcs.flight.timing import Schedule
+from gcs.flight.timing import LoopStats, Schedule
 from mission.capture import PIPELINE, gap_error
+from mission.geofence import fence_clamp
 from mission.params import MissionParams
 from mission.safety import filter_commands
 from mission.sim import FAIL_COLLISION, FAIL_GEOFENCE, FAIL_NAMES, FAIL_NONE, FAIL_TIMEOUT, scenario
@@ -50,6 +55,7 @@ REPOSITION_TIMEOUT = 40.0  # s
 SETTLE_DISTANCE = 0.35  # m
 SETTLE_SPEED = 0.4  # m/s: the positions' spread over SETTLE_TIME below SETTLE_SPEED x it
 SETTLE_TIME = 0.5  # s
+MODE_GRACE = 3.0  # s a vehicle may show another mode than Offboard (PX4's heartbeat lags)
 
 
 class PositioningError(RuntimeError):
@@ -101,9 +107,11 @@ class EpisodeScore:
         self.speeds: list[float] = []
         self.dist: list[np.ndarray] = []
         self.dist_gcs: list[np.ndarray] = []  # the same on the ground station's state
+        self.est_err: list[np.ndarray] = []  # truth - the ground station's view (N + 1, 3)
         self.captured_at: float | None = None
         self._k_capture = 0  # the capture's index in `dist`
         self.ended = False
+        self.detail = ""  # what failed it: which vehicles, where
         self.t = 0.0
         self._prev: np.ndarray | None = None
         self._last: tuple | None = None
@@ -117,6 +125,7 @@ class EpisodeScore:
         self.t = t
         if seen is not None:
             self.dist_gcs.append(np.linalg.norm(seen[0] - seen[1], axis=1))
+            self.est_err.append(np.vstack([pos, tpos]) - np.vstack([seen[0], seen[1]]))
         holding = self.captured_at is not None
         allp = np.vstack([pos, tpos])
         d = np.linalg.norm(allp[:, None] - allp[None], axis=2)[np.triu_indices(self.n + 1, 1)]
@@ -134,9 +143,19 @@ class EpisodeScore:
             self._prev = pos
         if hits:
             self.fail = FAIL_COLLISION if not holding else self.fail
+            i, j = np.triu_indices(self.n + 1, 1)
+            k = int(d.argmin())
+            self.detail = (f"{_name(i[k], self.n)} and {_name(j[k], self.n)} {d[k]:.2f} m apart"
+                           + (f" (seen {np.linalg.norm(_seen(seen, i[k]) - _seen(seen, j[k])):.2f}"
+                              " m)" if seen is not None else ""))
             return self._end()
-        if ((pos < self.lo) | (pos > self.hi)).any():
+        outside = ((pos < self.lo) | (pos > self.hi)).any(axis=1)
+        if outside.any():
             self.fail = FAIL_GEOFENCE if not holding else self.fail
+            i = int(np.flatnonzero(outside)[0])
+            self.detail = (f"{_name(i, self.n)} at {np.round(pos[i], 2).tolist()} outside the "
+                           "arena" + (f" (seen at {np.round(seen[0][i], 2).tolist()})"
+                                      if seen is not None else ""))
             return self._end()
         if holding:
             self.hold_filtered += out.filtered
@@ -183,10 +202,16 @@ class EpisodeScore:
             "path_mean": float(self.path.mean()), "path_total": float(self.path.sum()),
             "min_sep": self.min_sep, "collisions": self.collisions,
             "first_pipeline": self.first_pipeline, "gap_error": self.gap_err,
-            "fail": FAIL_NAMES[self.fail], "iterations": float(np.mean(self.iterations))
-            if self.iterations else 0.0,
+            "fail": FAIL_NAMES[self.fail], "fail_detail": self.detail,
+            "iterations": float(np.mean(self.iterations)) if self.iterations else 0.0,
             "ring_wobble": self.wobble(), "hold_filtered": self.hold_filtered,
             "ring_wobble_gcs": self.wobble(self.dist_gcs) if self.dist_gcs else math.nan,
+            # where the truth is known: how far the ground station's view was from it, RMS
+            # over vehicles and ticks and worst, per axis (east, north, up)
+            "view_error_rms_m": np.sqrt(np.mean(np.square(self.est_err), axis=(0, 1))).tolist()
+            if self.est_err else None,
+            "view_error_max_m": np.abs(self.est_err).max(axis=(0, 1)).tolist()
+            if self.est_err else None,
             "target_speed_mean": float(np.mean(self.speeds)) if self.speeds else math.nan,
             "target_speed_max": float(np.max(self.speeds)) if self.speeds else math.nan,
         }
@@ -212,6 +237,14 @@ def _close_recorder(prepared) -> None:
             recorder.close()
 
 
+def _name(i: int, n: int) -> str:
+    return f"c{i + 1}" if i < n else "the target"
+
+
+def _seen(seen, i: int) -> np.ndarray:
+    return seen[0][i] if i < len(seen[0]) else seen[1]
+
+
 def _flown(flight) -> list:
     return [*flight.captures, *([flight.target] if flight.fly_target else [])]
 
@@ -224,11 +257,21 @@ def _check(flight, alive: Callable[[], str | None]) -> None:
         raise SwarmLost(f"the flight is {flight.mode}, not flying")
     if flight.control.faulted:
         raise SwarmLost("; ".join(f"{k}: {v}" for k, v in flight.control.faulted.items()))
+    # PX4 took one (a failsafe; landed on the floor and disarmed): not ours any more, once
+    # PX4's heartbeat (1 Hz) has said so for MODE_GRACE s
+    since = flight.__dict__.setdefault("_episodes_not_ours", {})
+    now = time.monotonic()
+    for v in _flown(flight):
+        mode = v.flight_mode_name()
+        if v.armed and mode == "OFFBOARD":
+            since.pop(v.name, None)
+        elif now - since.setdefault(v.name, now) > MODE_GRACE:
+            raise SwarmLost(f"{v.name} is {mode}" + ("" if v.armed else ", disarmed"))
 
 
 async def park(flight, until: Callable[[], bool], alive: Callable[[], str | None]) -> None:
     """Zero velocity to every vehicle we fly, beating the watchdog, until `until()`."""
-    schedule = Schedule(flight.cfg.mission.dt, flight.stats)
+    schedule = Schedule(flight.cfg.mission.dt)  # its own stats: nothing grows between episodes
     with _in_control(flight):
         async for _ in schedule:
             flight.watchdog.beat()
@@ -250,9 +293,12 @@ async def reposition(flight, goals: np.ndarray, alive: Callable[[], str | None],
     on the velocity estimate."""
     flown = _flown(flight)
     dt = flight.cfg.mission.dt
-    schedule = Schedule(dt, flight.stats)
+    schedule = Schedule(dt)
     t0 = time.monotonic()
     integral = np.zeros((len(flown), 3))
+    arena = flight.cfg.mission.arena
+    lo, hi = np.asarray(arena.lo, float), np.asarray(arena.hi, float)
+    margin = flight.cfg.mission.safety.fence_margin
     window = max(2, int(round(SETTLE_TIME / dt)))
     history: list[np.ndarray] = []
     async for _ in schedule:
@@ -273,6 +319,8 @@ async def reposition(flight, goals: np.ndarray, alive: Callable[[], str | None],
         want[:, 2] = np.clip(want[:, 2], -REPOSITION_SPEED / 2, REPOSITION_SPEED / 2)
         cmd, _ = filter_commands(pos, vel, want, r_min=REPOSITION_SEPARATION, a_max=3.0,
                                  v_max=REPOSITION_SPEED, tau=0.3, dt=dt)
+        for x, c in zip(pos, cmd, strict=True):  # the filter may steer one to the floor
+            fence_clamp(x, c, lo, hi, margin, 3.0, 0.3)
         for v, c in zip(flown, cmd, strict=True):
             v.send_velocity(c)
         history = (history + [pos])[-window:]
@@ -323,7 +371,8 @@ async def fly_episode(flight, ep: Episode, alive: Callable[[], str | None],
         flight.observe(rec_obs)
     flight.event("operator", f"episode {ep.method} seed {ep.seed}: from its start", quiet=True)
     period = ep.params.dt
-    schedule = Schedule(period, flight.stats)
+    stats = LoopStats(period)
+    schedule = Schedule(period, stats)
     flight._in_control = True  # this loop beats the watchdog, not the heartbeat
     try:
         async for k in schedule:
@@ -331,7 +380,7 @@ async def fly_episode(flight, ep: Episode, alive: Callable[[], str | None],
             flight.watchdog.beat()
             _check(flight, alive)
             rec = flight.control.tick(k, k * period, now, flight.mode, True,
-                                      (flight.stats.lateness[-1], flight.stats.overruns))
+                                      (stats.lateness[-1], stats.overruns))
             flight._notify("on_tick", rec)
             true = truth() if truth is not None else None
             seen = np.asarray(rec.positions), np.asarray(rec.target_position)
@@ -351,8 +400,8 @@ async def fly_episode(flight, ep: Episode, alive: Callable[[], str | None],
             flight.observers.remove(rec_obs)
             rec_stats = await asyncio.to_thread(rec_obs.close)  # the heartbeat beats
     row = score.row(ep.seed)
-    late = flight.stats.lateness[-len(score.dist):] if score.dist else [0.0]
     row.update({"reposition_s": moved, "wall_s": time.monotonic() - t_start,
-                "late_max_s": float(max(late)),
+                "tick_gap_max_s": float(np.diff(stats.times).max()) if len(stats.times) > 1
+                else 0.0, "overruns": stats.overruns,
                 "recording": rec_stats["path"] if rec_obs is not None else None})
     return row
