@@ -86,6 +86,27 @@ class Px4Worker(WorkerPlugin):
             swarm.close(land=land, wait=wait)
 
 
+def kill_children() -> None:
+    """SIGKILL every process this one started, and theirs (a local cluster's nannies and
+    workers; a worker's PX4 instances, which also die with it: PR_SET_PDEATHSIG)."""
+    import signal
+
+    parents: dict[int, int] = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            with contextlib.suppress(OSError, ValueError, IndexError):
+                stat = Path(f"/proc/{d}/stat").read_text()
+                parents[int(d)] = int(stat.rsplit(")", 1)[1].split()[1])
+    ours, grew = {os.getpid()}, True
+    while grew:
+        more = {p for p, pp in parents.items() if pp in ours and p not in ours}
+        ours |= more
+        grew = bool(more)
+    for p in ours - {os.getpid()}:
+        with contextlib.suppress(OSError):
+            os.kill(p, signal.SIGKILL)
+
+
 def _land_swarm(dask_worker=None) -> None:
     """On a worker: land its swarm and stop its PX4 (the evaluation's end)."""
     plugin = dask_worker.plugins.get(PLUGIN) if dask_worker is not None else None
@@ -234,10 +255,15 @@ def run_px4(plan: Plan, options: Px4Options, scheduler: str | None = None,
                                         f"under it; last: {why}")
                     queue.add(submit(c, e, tries + 1))
                 client.run(_land_swarm)  # before the cluster closes (its nannies wait 4 s)
+        except KeyboardInterrupt:
+            if cluster is not None:  # no orderly close: its nannies would restart workers
+                kill_children()
+                cluster = None
+            raise
         finally:
             bar.close()
             if cluster is not None:
-                with contextlib.suppress(Exception):  # Ctrl-C: its workers may be gone
+                with contextlib.suppress(Exception):
                     cluster.close(timeout=20)
     rows = {k: [v[e] for e in sorted(v)] for k, v in results.items()}
     walls = [r["wall_s"] for v in rows.values() for r in v]

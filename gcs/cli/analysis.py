@@ -33,7 +33,8 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                    help="an existing dask cluster (default: a local one)")
     p.add_argument("--workers", type=int, default=None,
-                   help="local workers (default: one per core; 1 runs in this process)")
+                   help="local workers (default: one per core; 1 runs in this process; "
+                        "--backend px4: swarms, default 1, each in a worker of its own)")
     p.add_argument("--config", metavar="TOML", help="mission parameter overrides")
     p.add_argument("--gap-tolerance", type=float, default=None,
                    help="success rule's gap tolerance (default 0.2; 0.1 is the strict rule)")
@@ -192,10 +193,13 @@ def main_eval(args: argparse.Namespace) -> int:
         print(f"swarmcap eval: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("swarmcap eval: interrupted" + ("; every PX4 instance it started is stopped"
-                                              if args.backend == "px4" else ""),
-              file=sys.stderr)
-        return 130
+        if args.backend != "px4":
+            print("swarmcap eval: interrupted", file=sys.stderr)
+            return 130
+        print("swarmcap eval: interrupted; every PX4 instance it started is stopped",
+              file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(130)  # Dask's own threads and exit hooks would wait for the killed workers
     tol = variant_params(plan.methods[0], plan.overrides).capture
     rule = (f"success: every UAV within r_l +- r_x, every gap within +-{tol.gap_tolerance:.0%} "
             f"of even, held {tol.dwell:g} s; timeout {tol.timeout:g} s")
