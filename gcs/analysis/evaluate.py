@@ -164,6 +164,22 @@ def _warm_up(plan: Plan) -> None:
                                                                      hold=0.0))
 
 
+def connect(scheduler: str | None, workers: int):
+    """(client, cluster): a local cluster of `workers` single-threaded processes (cluster
+    to close), or the existing one at `scheduler` (cluster None); EvalError if it is not
+    reachable."""
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        return Client(cluster), cluster
+    try:
+        return Client(scheduler, timeout="5s"), None
+    except (OSError, TimeoutError) as e:
+        raise EvalError(f"cannot reach scheduler {scheduler}: {e}") from None
+
+
 def run(plan: Plan, scheduler: str | None = None, workers: int | None = None,
         progress: bool = True) -> dict[tuple, list[dict[str, Any]]]:
     """Every episode of the plan; results keyed by the cells' keys (by default
@@ -182,19 +198,11 @@ def run(plan: Plan, scheduler: str | None = None, workers: int | None = None,
                 (q, run_chunk(c.method, c.n, seeds, c.overrides, c.options)))
             bar.update(len(seeds))
     else:
-        from dask.distributed import Client, LocalCluster, as_completed
+        from dask.distributed import as_completed
 
         cluster = None
         try:
-            if scheduler is None:
-                cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                                       processes=True, dashboard_address=None)
-                client = Client(cluster)
-            else:
-                try:
-                    client = Client(scheduler, timeout="5s")
-                except (OSError, TimeoutError) as e:
-                    raise EvalError(f"cannot reach scheduler {scheduler}: {e}") from None
+            client, cluster = connect(scheduler, workers)
             with client:
                 futs = {}
                 for q, (c, seeds) in enumerate(tasks):
@@ -251,8 +259,8 @@ def public(s: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in s.items() if k != "capture_times_s"}
 
 
-__all__ = ["Cell", "EvalError", "Plan", "episode_seed", "figures", "public", "run", "summarise",
-           "table"]
+__all__ = ["Cell", "EvalError", "Plan", "connect", "episode_seed", "figures", "public", "run",
+           "summarise", "table"]
 
 
 SWEEP_N = (4, 8, 16, 32)

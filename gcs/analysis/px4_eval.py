@@ -27,7 +27,7 @@ from typing import Any
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from gcs.analysis.evaluate import EvalError, Plan, _warm_up, episode_seed
+from gcs.analysis.evaluate import EvalError, Plan, _warm_up, connect, episode_seed
 from mission.methods import variant_params
 
 __all__ = ["PLUGIN", "Px4Options", "Px4Worker", "px4_episode", "run_px4"]
@@ -180,7 +180,7 @@ def run_px4(plan: Plan, options: Px4Options, scheduler: str | None = None,
     """Every episode of the plan on PX4: (rows keyed by the cells' keys in episode order,
     {failed_workers, failures, swarms}); EvalError when it cannot run."""
     import dask
-    from dask.distributed import Client, LocalCluster, as_completed
+    from dask.distributed import as_completed
     from tqdm import tqdm
 
     from sitl.px4 import Px4NotFound, px4_build
@@ -212,15 +212,7 @@ def run_px4(plan: Plan, options: Px4Options, scheduler: str | None = None,
     with dask.config.set({"distributed.worker.daemon": False,
                           "distributed.scheduler.allowed-failures": 0}):
         try:
-            if scheduler is None:
-                cluster = LocalCluster(n_workers=workers or 1, threads_per_worker=1,
-                                       processes=True, dashboard_address=None)
-                client = Client(cluster)
-            else:
-                try:
-                    client = Client(scheduler, timeout="5s")
-                except (OSError, TimeoutError) as e:
-                    raise EvalError(f"cannot reach scheduler {scheduler}: {e}") from None
+            client, cluster = connect(scheduler, workers or 1)
             with client:
                 client.register_plugin(Px4Worker(options), name=PLUGIN)
 
